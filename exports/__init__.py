@@ -1,0 +1,1 @@
+"""What a user opens: USD stages and preview images."""
