@@ -1,0 +1,51 @@
+"""The command line: fast help, lazy heavy imports, clear errors."""
+
+import subprocess
+import sys
+import time
+
+import pytest
+
+HEAVY = ("warp", "mujoco", "pxr", "trimesh")
+
+
+def _run(*args, **kw):
+    return subprocess.run(
+        [sys.executable, "-m", "sim.cli", *args], capture_output=True, text=True, **kw
+    )
+
+
+def test_help_is_fast_and_imports_nothing_heavy():
+    code = (
+        "import sys, time; t = time.perf_counter(); from sim.cli import build_parser; "
+        "build_parser().format_help(); "
+        "print(time.perf_counter() - t); print(','.join(m for m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    seconds, modules = out.stdout.splitlines()
+    assert float(seconds) < 1.0
+    loaded = set(modules.split(","))
+    assert not loaded & set(HEAVY), loaded & set(HEAVY)
+
+
+def test_help_process_under_one_second():
+    _run("--help", check=True)  # warm the bytecode cache
+    start = time.perf_counter()
+    result = _run("--help")
+    elapsed = time.perf_counter() - start
+    assert result.returncode == 0
+    assert "bodies" in result.stdout
+    assert elapsed < 1.0, f"--help took {elapsed:.2f} s"
+
+
+@pytest.mark.parametrize("command", ["bodies", "demo"])
+def test_every_command_has_help(command):
+    result = _run(command, "--help")
+    assert result.returncode == 0
+    assert "usage: anatomorph" in result.stdout
+
+
+def test_unknown_command_fails():
+    result = _run("no-such-command")
+    assert result.returncode != 0
+    assert "invalid choice" in result.stderr
