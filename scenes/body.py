@@ -1,0 +1,525 @@
+"""Target skins: the `Body` type, built-in MakeHuman bodies and user-supplied skins.
+
+Built-in bodies are MakeHuman's base mesh morphed by macro parameters (`scenes.makehuman`),
+converted to the canonical frame (Z up, faces -Y, left +X, metres) and placed with the feet on
+the floor (min z = 0) and the pelvis joint (`Hips` head) over x = y = 0. Their skeleton is the
+`cmu_mb` rig placed on the morphed joint cubes, and their LBS weights are MakeHuman's.
+
+User skins: `load_user_body(mesh, skeleton_json)`. The skeleton JSON format (version 1)::
+
+    {
+      "format": "anatomorph-skeleton",
+      "version": 1,
+      "unit": "m",              # optional: "m" (default), "dm", "cm", "mm" or metres per unit
+      "up": "Z",                # optional: "Z" (default, canonical: faces -Y, left +X) or "Y"
+                                #   (Y up, faces +Z, left +X, as MakeHuman / BVH)
+      "joints": {
+        "Hips":      {"position": [x, y, z], "parent": null},
+        "LHipJoint": {"position": [x, y, z], "parent": "Hips"},
+        "LeftUpLeg": {"position": [x, y, z], "parent": "LHipJoint", "tail": [x, y, z]},
+        ...
+      }
+    }
+
+`unit` and `up` apply to the mesh file and to every position. All 31 `cmu_mb` joints
+(`scenes.skeleton.JOINT_NAMES`) are required with their `cmu_mb` parents; `position` is the
+joint centre (bone head) and must lie inside the skin. `tail` is optional: by default a joint's
+tail is the mean of its children's heads (children whose head coincides with the joint's, such
+as LHipJoint/RHipJoint under Hips, are left out), and a leaf's tail extends the parent bone's
+direction by `LEAF_TAIL_FRACTION` of the parent bone's length. `save_skeleton_json(body, path)`
+writes this format (with tails) for any body, so a built-in body gives a template.
+
+The skin must be a closed (watertight), consistently wound triangle mesh; it may be wound
+inward (it is then flipped). Exact duplicate vertices (STL, split seams) are welded and
+unreferenced vertices dropped before the checks. User skins carry no skinning weights: they get
+`nearest_bone_weights` (each vertex bound to its 2 nearest bones, weights proportional to
+1 / distance^2) so LBS baselines still run.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import math
+import os
+import tempfile
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from scenes.errors import InputError, SkinError
+from scenes.frames import MAKEHUMAN_UNIT_M, yup_points_to_canonical
+from scenes.skeleton import JOINT_INDEX, JOINT_NAMES, JOINT_PARENTS, JOINT_TABLE, Skeleton
+
+SKELETON_FORMAT = "anatomorph-skeleton"
+SKELETON_VERSION = 1
+UNITS_M: dict[str, float] = {"m": 1.0, "dm": 0.1, "cm": 0.01, "mm": 0.001}
+#: A leaf bone's default length as a fraction of its parent bone's length.
+LEAF_TAIL_FRACTION = 0.5
+#: Influences per vertex of the fallback weights for user skins.
+FALLBACK_INFLUENCES = 2
+
+#: Built-in bodies: one-line description and MakeHuman macro parameters (see scenes.makehuman).
+BUILTIN_BODIES: dict[str, dict] = {
+    "john": {
+        "description": "average adult male",
+        "macros": {"gender": 1.0, "age": 0.5, "muscle": 0.5, "weight": 0.5, "height": 0.5},
+    },
+    "eric": {
+        "description": "tall, thin adult male",
+        "macros": {"gender": 1.0, "age": 0.5, "muscle": 0.25, "weight": 0.05, "height": 0.58},
+    },
+    "mary": {
+        "description": "average adult female",
+        "macros": {"gender": 0.0, "age": 0.5, "muscle": 0.5, "weight": 0.5, "height": 0.55},
+    },
+    "max": {
+        "description": "muscular, heavy adult male",
+        "macros": {"gender": 1.0, "age": 0.5, "muscle": 0.9, "weight": 0.85, "height": 0.5},
+    },
+}
+
+
+@dataclass(frozen=True, eq=False)
+class Body:
+    """A target skin with its rest skeleton, canonical frame, metres.
+
+    Attributes:
+        name: body name.
+        vertices: (V, 3) float64 skin vertex positions, metres.
+        faces: (F, 3) int32 triangles, outward (counter-clockwise seen from outside).
+        skeleton: the 31-joint `cmu_mb` rest skeleton.
+        lbs_indices: (V, K) int32 joint indices of each vertex's influences.
+        lbs_weights: (V, K) float32 weights, padded with 0 (index 0), rows sum to 1.
+        macros: MakeHuman macro parameters used (all nine resolved values); empty for user skins.
+        source: where the body came from (e.g. "makehuman:anny==0.6.2" or a file path).
+    """
+
+    name: str
+    vertices: np.ndarray
+    faces: np.ndarray
+    skeleton: Skeleton
+    lbs_indices: np.ndarray
+    lbs_weights: np.ndarray
+    macros: dict[str, float] = field(default_factory=dict)
+    source: str = ""
+
+    def __post_init__(self) -> None:
+        v, f = self.vertices, self.faces
+        if v.ndim != 2 or v.shape[1] != 3 or v.dtype != np.float64:
+            raise ValueError(f"vertices must be (V, 3) float64, got {v.shape} {v.dtype}")
+        if f.ndim != 2 or f.shape[1] != 3 or f.dtype != np.int32:
+            raise ValueError(f"faces must be (F, 3) int32, got {f.shape} {f.dtype}")
+        shape = self.lbs_indices.shape
+        if shape != self.lbs_weights.shape or shape[0] != len(v):
+            raise ValueError(f"lbs_indices/lbs_weights must be (V, K), got {shape}")
+        if self.lbs_indices.dtype != np.int32 or self.lbs_weights.dtype != np.float32:
+            raise ValueError("lbs_indices must be int32 and lbs_weights float32")
+
+    @property
+    def height_m(self) -> float:
+        """Vertical (z) extent of the skin, metres."""
+        return float(self.vertices[:, 2].max() - self.vertices[:, 2].min())
+
+    @property
+    def volume_m3(self) -> float:
+        """Signed volume enclosed by the skin, m^3 (positive for outward winding)."""
+        return mesh_volume(self.vertices, self.faces)
+
+    @property
+    def mass_kg(self) -> float:
+        """Mass estimate: volume x 1000 kg/m^3 (the density of water), kg."""
+        return self.volume_m3 * 1000.0
+
+    def lbs_dense(self) -> np.ndarray:
+        """(V, J) float32 dense skinning weight matrix, J = number of joints."""
+        dense = np.zeros((len(self.vertices), len(self.skeleton.names)), dtype=np.float32)
+        rows = np.repeat(np.arange(len(self.vertices)), self.lbs_indices.shape[1])
+        np.add.at(dense, (rows, self.lbs_indices.ravel()), self.lbs_weights.ravel())
+        return dense
+
+    def to_trimesh(self):
+        """The skin as a `trimesh.Trimesh` (vertex order kept, no processing)."""
+        import trimesh
+
+        return trimesh.Trimesh(self.vertices.copy(), self.faces.copy(), process=False)
+
+
+def mesh_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
+    """Signed volume of a closed triangle mesh (sum of signed tetrahedra), unit^3."""
+    a, b, c = (vertices[faces[:, i]] for i in range(3))
+    return float(np.einsum("ij,ij->", a, np.cross(b, c)) / 6.0)
+
+
+def _readonly(*arrays: np.ndarray) -> None:
+    for a in arrays:
+        a.setflags(write=False)
+
+
+# --- built-in bodies --------------------------------------------------------------------------
+
+
+def body_from_macros(macros: Mapping[str, float] | None = None, name: str = "custom") -> Body:
+    """A MakeHuman body for `macros` (see `scenes.makehuman.resolve_macros`), placed with
+    min z = 0 and the `Hips` head at x = y = 0. Bad macros raise `InputError`."""
+    from scenes import makehuman as mh
+
+    resolved = mh.resolve_macros(macros)
+    asset = mh.load_asset()
+    morphed = mh.morph_vertices(asset, resolved)
+    heads_mh, tails_mh = mh.rig_heads_tails(asset, morphed)
+    nv = asset.body_vertex_count
+    vertices = yup_points_to_canonical(morphed[:nv], MAKEHUMAN_UNIT_M)
+    heads = yup_points_to_canonical(heads_mh, MAKEHUMAN_UNIT_M)
+    tails = yup_points_to_canonical(tails_mh, MAKEHUMAN_UNIT_M)
+    hips = heads[JOINT_INDEX["Hips"]]
+    shift = np.array([-hips[0], -hips[1], -vertices[:, 2].min()])
+    vertices, heads, tails = vertices + shift, heads + shift, tails + shift
+    indices, weights = mh.dense_lbs(asset)
+    faces = np.array(asset.triangles, dtype=np.int32)
+    _readonly(vertices, heads, tails, indices, weights, faces)
+    skeleton = Skeleton(JOINT_NAMES, np.array(JOINT_PARENTS), heads, tails)
+    _readonly(skeleton.parents)
+    source = f"makehuman:{asset.header['source']['requirement']}"
+    return Body(name, vertices, faces, skeleton, indices, weights, resolved, source)
+
+
+@functools.lru_cache(maxsize=len(BUILTIN_BODIES))
+def builtin_body(name: str) -> Body:
+    """One of `BUILTIN_BODIES` (cached; arrays are read-only). Unknown name -> InputError."""
+    if name not in BUILTIN_BODIES:
+        raise InputError(f"unknown built-in body {name!r}; known: {', '.join(BUILTIN_BODIES)}")
+    return body_from_macros(BUILTIN_BODIES[name]["macros"], name=name)
+
+
+# --- mesh checks ------------------------------------------------------------------------------
+
+
+def weld_exact_duplicates(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Merge bit-identical vertices, drop unreferenced vertices and collapsed faces.
+
+    Vertex order is kept (first occurrence); a mesh without duplicates or unused vertices
+    comes back unchanged.
+    """
+    _, first, inverse = np.unique(vertices, axis=0, return_index=True, return_inverse=True)
+    canonical = first[inverse.ravel()]  # each vertex -> its first identical copy
+    faces = canonical[faces]
+    faces = faces[
+        (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])
+    ]
+    used = np.zeros(len(vertices), dtype=bool)
+    used[faces.ravel()] = True
+    new_index = np.cumsum(used) - 1
+    return vertices[used], new_index[faces]
+
+
+def edge_report(faces: np.ndarray) -> dict[str, int]:
+    """Topology counts of a triangle mesh.
+
+    Returns `boundary_edges` (undirected edges used by one face), `holes` (connected loops of
+    boundary edges), `nonmanifold_edges` (used by more than two faces) and `misoriented_edges`
+    (interior edges traversed twice in the same direction: inconsistent winding).
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    directed = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    undirected = np.sort(directed, axis=1)
+    uniq, counts = np.unique(undirected, axis=0, return_counts=True)
+    boundary = uniq[counts == 1]
+    holes = 0
+    if len(boundary):
+        nodes, local = np.unique(boundary, return_inverse=True)
+        local = local.reshape(-1, 2)
+        n = len(nodes)
+        graph = coo_matrix((np.ones(len(local)), (local[:, 0], local[:, 1])), shape=(n, n))
+        holes = int(connected_components(graph, directed=False)[0])
+    _, dir_counts = np.unique(directed, axis=0, return_counts=True)
+    return {
+        "boundary_edges": len(boundary),
+        "holes": holes,
+        "nonmanifold_edges": int(np.sum(counts > 2)),
+        "misoriented_edges": int(np.sum(dir_counts > 1)),
+    }
+
+
+def check_skin(vertices: np.ndarray, faces: np.ndarray, where: str) -> np.ndarray:
+    """Validate a skin; returns its faces wound outward. Raises SkinError naming `where`."""
+    if len(vertices) == 0 or len(faces) == 0:
+        raise SkinError(
+            f"{where}: the mesh is empty ({len(vertices)} vertices, {len(faces)} faces)"
+        )
+    if not np.all(np.isfinite(vertices)):
+        raise SkinError(f"{where}: the mesh has non-finite vertex coordinates")
+    report = edge_report(faces)
+    if report["boundary_edges"]:
+        raise SkinError(
+            f"{where}: the skin is not watertight: {report['holes']} holes / "
+            f"{report['boundary_edges']} boundary edges"
+        )
+    if report["nonmanifold_edges"]:
+        raise SkinError(
+            f"{where}: the skin is not manifold: {report['nonmanifold_edges']} edges are "
+            "shared by more than two faces"
+        )
+    if report["misoriented_edges"]:
+        raise SkinError(
+            f"{where}: inconsistent winding: {report['misoriented_edges']} edges are traversed "
+            "twice in the same direction (neighbouring faces point opposite ways)"
+        )
+    if mesh_volume(vertices, faces) < 0.0:
+        faces = faces[:, ::-1].copy()
+    return faces
+
+
+# --- skeleton JSON ----------------------------------------------------------------------------
+
+
+def _xyz(value, where: str) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        arr = None
+    if arr is None or arr.shape != (3,) or not np.all(np.isfinite(arr)):
+        raise SkinError(f"{where}: expected a list of 3 finite numbers, got {value!r}")
+    return arr
+
+
+def _unit_m(value, where: str) -> float:
+    if isinstance(value, str) and value in UNITS_M:
+        return UNITS_M[value]
+    if isinstance(value, int | float) and not isinstance(value, bool):
+        if math.isfinite(value) and value > 0:
+            return float(value)
+    raise SkinError(
+        f"{where}: expected one of {', '.join(map(repr, UNITS_M))} or metres per unit (> 0), "
+        f"got {value!r}"
+    )
+
+
+def _to_canonical(points: np.ndarray, unit_m: float, up: str) -> np.ndarray:
+    if up == "Y":
+        return yup_points_to_canonical(points, unit_m)
+    return np.asarray(points, dtype=np.float64) * unit_m
+
+
+def read_skeleton_json(path: str | Path) -> dict:
+    """Parse and validate a skeleton JSON (format above).
+
+    Returns {"unit_m": float, "up": "Z"|"Y", "heads": (31, 3), "tails": (31, 3) with NaN rows
+    where no tail was given}, positions in the file's unit and axes. Raises SkinError.
+    """
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise SkinError(f"{path}: skeleton file not found") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise SkinError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(data, dict):
+        raise SkinError(f"{path}: expected a JSON object at the top level")
+    allowed = {"format", "version", "unit", "up", "joints", "name"}
+    extra = sorted(set(data) - allowed)
+    if extra:
+        raise SkinError(f"{path}: unknown field(s) {extra}; allowed: {sorted(allowed)}")
+    if data.get("format") != SKELETON_FORMAT:
+        raise SkinError(f"{path}: field 'format': expected {SKELETON_FORMAT!r}")
+    if data.get("version") != SKELETON_VERSION:
+        raise SkinError(f"{path}: field 'version': expected {SKELETON_VERSION}")
+    unit_m = _unit_m(data.get("unit", "m"), f"{path}: field 'unit'")
+    up = data.get("up", "Z")
+    if up not in ("Z", "Y"):
+        raise SkinError(f"{path}: field 'up': expected 'Z' or 'Y', got {up!r}")
+    joints = data.get("joints")
+    if not isinstance(joints, dict):
+        raise SkinError(f"{path}: field 'joints': expected an object of joint name -> joint")
+    unknown = sorted(set(joints) - set(JOINT_NAMES))
+    missing = [n for n in JOINT_NAMES if n not in joints]
+    if unknown or missing:
+        parts = []
+        if missing:
+            parts.append(f"missing joint(s) {missing}")
+        if unknown:
+            parts.append(f"unknown joint(s) {unknown}")
+        raise SkinError(
+            f"{path}: field 'joints': {'; '.join(parts)}; the 31 cmu_mb joints are required: "
+            + ", ".join(JOINT_NAMES)
+        )
+    heads = np.zeros((len(JOINT_NAMES), 3))
+    tails = np.full((len(JOINT_NAMES), 3), np.nan)
+    for name, parent in JOINT_TABLE:
+        joint = joints[name]
+        where = f"{path}: joints.{name}"
+        if not isinstance(joint, dict):
+            raise SkinError(f"{where}: expected an object with 'position' and 'parent'")
+        extra = sorted(set(joint) - {"position", "parent", "tail"})
+        if extra:
+            raise SkinError(f"{where}: unknown field(s) {extra}; allowed: position, parent, tail")
+        if "position" not in joint:
+            raise SkinError(f"{where}: field 'position' is missing")
+        heads[JOINT_INDEX[name]] = _xyz(joint["position"], f"{where}.position")
+        expected = parent or None
+        if joint.get("parent", "<missing>") != expected:
+            raise SkinError(
+                f"{where}.parent: expected {expected!r} (the cmu_mb hierarchy), "
+                f"got {joint.get('parent', '<missing>')!r}"
+            )
+        if "tail" in joint:
+            tails[JOINT_INDEX[name]] = _xyz(joint["tail"], f"{where}.tail")
+    return {"unit_m": unit_m, "up": up, "heads": heads, "tails": tails}
+
+
+def default_tails(heads: np.ndarray, parents: np.ndarray = JOINT_PARENTS) -> np.ndarray:
+    """(J, 3) bone tails from heads: mean of the children's heads (children coinciding with the
+    joint left out); a leaf extends its parent bone by `LEAF_TAIL_FRACTION`.
+
+    A joint whose children all coincide with it, or a leaf whose parent bone has zero length,
+    gets a tail 5 cm above its head (a placeholder direction, documented rather than guessed).
+    """
+    count = len(heads)
+    tails = np.empty_like(heads)
+    eps = 1e-9 * max(1.0, float(np.abs(heads).max()))
+    for j in range(count):  # 31 joints, not a hot path
+        kids = [c for c in range(count) if parents[c] == j]
+        kids = [c for c in kids if np.linalg.norm(heads[c] - heads[j]) > eps]
+        if kids:
+            tails[j] = heads[kids].mean(axis=0)
+            continue
+        p = parents[j]
+        direction = heads[j] - heads[p] if p >= 0 else np.zeros(3)
+        if np.linalg.norm(direction) > eps:
+            tails[j] = heads[j] + LEAF_TAIL_FRACTION * direction
+        else:
+            tails[j] = heads[j] + np.array([0.0, 0.0, 0.05])
+    return tails
+
+
+def save_skeleton_json(body: Body, path: str | Path) -> None:
+    """Write `body`'s skeleton in the skeleton JSON format (metres, Z up, with tails)."""
+    sk = body.skeleton
+    head = {
+        "format": SKELETON_FORMAT,
+        "version": SKELETON_VERSION,
+        "name": body.name,
+        "unit": "m",
+        "up": "Z",
+    }
+    lines = ["{"] + [f" {json.dumps(k)}: {json.dumps(v)}," for k, v in head.items()]
+    lines.append(' "joints": {')
+    for j, name in enumerate(sk.names):
+        p = int(sk.parents[j])
+        joint = {
+            "position": [float(x) for x in sk.heads[j]],
+            "parent": sk.names[p] if p >= 0 else None,
+            "tail": [float(x) for x in sk.tails[j]],
+        }
+        comma = "," if j < len(sk.names) - 1 else ""
+        lines.append(f"  {json.dumps(name)}: {json.dumps(joint)}{comma}")
+    lines += [" }", "}", ""]
+    _write_text_atomic(Path(path), "\n".join(lines))
+
+
+def _write_text_atomic(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent or ".", prefix=path.name, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+# --- user skins -------------------------------------------------------------------------------
+
+
+def nearest_bone_weights(
+    vertices: np.ndarray, skeleton: Skeleton, k: int = FALLBACK_INFLUENCES
+) -> tuple[np.ndarray, np.ndarray]:
+    """Fallback LBS weights: each vertex bound to its `k` nearest bones (head-tail segments).
+
+    Weights are proportional to 1 / (d^2 + 1e-8 m^2), d the distance to the segment, and
+    normalised per vertex. Returns (V, k) int32 indices and (V, k) float32 weights.
+    """
+    heads, tails = skeleton.heads, skeleton.tails
+    seg = tails - heads  # (J, 3)
+    seg_len2 = np.maximum(np.einsum("ij,ij->i", seg, seg), 1e-18)
+    k = min(k, len(heads))
+    idx = np.empty((len(vertices), k), dtype=np.int32)
+    w = np.empty((len(vertices), k), dtype=np.float64)
+    for start in range(0, len(vertices), 16384):  # chunks bound the (n, J, 3) temporary
+        rel = vertices[start : start + 16384, None, :] - heads[None, :, :]
+        t = np.clip(np.einsum("vjk,jk->vj", rel, seg) / seg_len2, 0.0, 1.0)
+        d2 = np.sum((rel - t[..., None] * seg[None]) ** 2, axis=2)
+        near = np.argsort(d2, axis=1, kind="stable")[:, :k]
+        idx[start : start + 16384] = near
+        w[start : start + 16384] = 1.0 / (np.take_along_axis(d2, near, axis=1) + 1e-8)
+    w /= w.sum(axis=1, keepdims=True)
+    return idx, w.astype(np.float32)
+
+
+def _load_mesh(mesh_path: Path) -> tuple[np.ndarray, np.ndarray]:
+    import trimesh
+
+    if not mesh_path.is_file():
+        raise SkinError(f"{mesh_path}: mesh file not found")
+    try:
+        loaded = trimesh.load(str(mesh_path), force="mesh", process=False)
+    except Exception as exc:  # trimesh raises many types for unreadable files
+        raise SkinError(f"{mesh_path}: trimesh cannot read this mesh ({exc})") from None
+    vertices = np.asarray(getattr(loaded, "vertices", np.zeros((0, 3))), dtype=np.float64)
+    faces = np.asarray(getattr(loaded, "faces", np.zeros((0, 3))), dtype=np.int64)
+    if faces.ndim != 2 or (len(faces) and faces.shape[1] != 3):
+        raise SkinError(f"{mesh_path}: expected a triangle mesh")
+    return vertices.reshape(-1, 3), faces.reshape(-1, 3)
+
+
+def load_user_body(
+    mesh_path: str | Path, skeleton_json_path: str | Path, name: str | None = None
+) -> Body:
+    """A user skin: any mesh trimesh reads (OBJ, PLY, STL, GLB...; scenes are flattened)
+    plus a skeleton JSON (format in the module docstring).
+
+    Positions are kept where they are (only the unit and up axis are converted); nothing is
+    re-centred. LBS weights are the `nearest_bone_weights` fallback. Raises SkinError for an
+    empty, non-watertight or inconsistently wound skin and for bad or outside joints.
+    """
+    from scenes.inside import signed_distance
+
+    mesh_path, skeleton_json_path = Path(mesh_path), Path(skeleton_json_path)
+    spec = read_skeleton_json(skeleton_json_path)
+    vertices, faces = _load_mesh(mesh_path)
+    if len(vertices) == 0 or len(faces) == 0:
+        raise SkinError(
+            f"{mesh_path}: the mesh is empty ({len(vertices)} vertices, {len(faces)} faces)"
+        )
+    vertices, faces = weld_exact_duplicates(vertices, faces)
+    vertices = _to_canonical(vertices, spec["unit_m"], spec["up"])
+    faces = check_skin(vertices, faces, str(mesh_path))
+    heads = _to_canonical(spec["heads"], spec["unit_m"], spec["up"])
+    given = _to_canonical(spec["tails"], spec["unit_m"], spec["up"])
+    tails = np.where(np.isnan(given), default_tails(heads), given)
+
+    dist = signed_distance(vertices, faces, heads)
+    outside = np.flatnonzero(~(dist < 0.0))
+    if len(outside):
+        listed = ", ".join(f"{JOINT_NAMES[j]} ({dist[j]:.4f} m outside)" for j in outside)
+        raise SkinError(
+            f"{skeleton_json_path}: joint position(s) outside the skin {mesh_path.name}: {listed}"
+        )
+    skeleton = Skeleton(JOINT_NAMES, np.array(JOINT_PARENTS), heads, tails)
+    indices, weights = nearest_bone_weights(vertices, skeleton)
+    faces = faces.astype(np.int32)
+    return Body(
+        name=name or mesh_path.stem,
+        vertices=vertices,
+        faces=faces,
+        skeleton=skeleton,
+        lbs_indices=indices,
+        lbs_weights=weights,
+        macros={},
+        source=str(mesh_path),
+    )
