@@ -95,6 +95,9 @@ class Body:
         lbs_weights: (V, K) float32 weights, padded with 0 (index 0), rows sum to 1.
         macros: MakeHuman macro parameters used (all nine resolved values); empty for user skins.
         source: where the body came from (e.g. "makehuman:anny==0.6.2" or a file path).
+        landmarks: extra named skin points beyond the 31 joints, metres: for built-in bodies the
+            centre of every MakeHuman joint cube (e.g. "joint-l-finger-2-3", "joint-l-toe-3-4"),
+            which the fit uses to place finger and toe bones; empty for user skins.
     """
 
     name: str
@@ -105,6 +108,7 @@ class Body:
     lbs_weights: np.ndarray
     macros: dict[str, float] = field(default_factory=dict)
     source: str = ""
+    landmarks: dict[str, np.ndarray] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         v, f = self.vertices, self.faces
@@ -183,7 +187,12 @@ def body_from_macros(macros: Mapping[str, float] | None = None, name: str = "cus
     skeleton = Skeleton(JOINT_NAMES, np.array(JOINT_PARENTS), heads, tails)
     _readonly(skeleton.parents)
     source = f"makehuman:{asset.header['source']['requirement']}"
-    return Body(name, vertices, faces, skeleton, indices, weights, resolved, source)
+    landmarks = {
+        group: yup_points_to_canonical(morphed[rows].mean(axis=0), MAKEHUMAN_UNIT_M) + shift
+        for group, rows in asset.joint_groups.items()
+    }
+    _readonly(*landmarks.values())
+    return Body(name, vertices, faces, skeleton, indices, weights, resolved, source, landmarks)
 
 
 @functools.lru_cache(maxsize=len(BUILTIN_BODIES))

@@ -138,6 +138,8 @@ class GenericModel:
         segment_bodies: for each of the 31 segments the bodies it owns (may be empty).
         rest_qpos: (nq,) float64 the rest pose used.
         sagittal_x: x of the subject's sagittal plane (midpoint of the hip centres), metres.
+        joint_anchors: MuJoCo joint name -> (3,) world anchor at rest (`xanchor`), metres; the
+            finger and toe anchors let the fit place phalanges on a skin's finger joints.
     """
 
     path: str
@@ -151,6 +153,7 @@ class GenericModel:
     segment_bodies: tuple[tuple[str, ...], ...]
     rest_qpos: np.ndarray
     sagittal_x: float
+    joint_anchors: dict[str, np.ndarray]
 
     def bone(self, name: str) -> BoneMesh:
         """The bone whose geom or mesh name is `name`; KeyError if absent."""
@@ -252,6 +255,9 @@ def load_generic_model() -> GenericModel:
         segment_bodies=segment_bodies,
         rest_qpos=_frozen(data.qpos),
         sagittal_x=sagittal_x,
+        joint_anchors={
+            model.joint(j).name: _frozen(data.xanchor[j]) for j in range(model.njnt)
+        },
     )
 
 
