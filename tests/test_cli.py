@@ -49,3 +49,21 @@ def test_unknown_command_fails():
     result = _run("no-such-command")
     assert result.returncode != 0
     assert "invalid choice" in result.stderr
+
+
+def test_bodies_lists_the_built_in_bodies():
+    result = _run("bodies")
+    assert result.returncode == 0, result.stderr
+    for name in ("john", "eric", "mary", "max"):
+        assert name in result.stdout
+    assert "13380" in result.stdout
+
+
+def test_demo_runs_on_real_data_and_writes_outputs(tmp_path):
+    result = _run("demo", "--out", str(tmp_path))
+    assert result.returncode == 0, result.stderr
+    assert "416 muscles" in result.stdout
+    assert "317 frames at 120 fps" in result.stdout
+    assert "of bone vertices inside the skin" in result.stdout
+    assert (tmp_path / "john.obj").stat().st_size > 100_000
+    assert (tmp_path / "john.skeleton.json").is_file()
