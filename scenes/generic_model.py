@@ -255,9 +255,7 @@ def load_generic_model() -> GenericModel:
         segment_bodies=segment_bodies,
         rest_qpos=_frozen(data.qpos),
         sagittal_x=sagittal_x,
-        joint_anchors={
-            model.joint(j).name: _frozen(data.xanchor[j]) for j in range(model.njnt)
-        },
+        joint_anchors={model.joint(j).name: _frozen(data.xanchor[j]) for j in range(model.njnt)},
     )
 
 
