@@ -1,0 +1,516 @@
+"""Retargeting a BVH motion onto our skeleton: name mapping, rest-pose alignment, root scaling.
+
+**Names.** Each BVH joint is looked up in a joint-name table (`sim.name_maps`): the user's (a
+JSON file, a dict or a `NameTable`), a built-in one by name, or, by default, whichever built-in
+table maps the most of our joints. Our joints without a source follow their parent rigidly. The
+joints in `REQUIRED_JOINTS` must have a source, else `RetargetError` lists the BVH joints that
+could not be mapped; with `strict=True` any BVH joint the table does not know is an error too.
+
+**Rest-pose alignment.** The BVH rests in its own pose (zero rotations: its OFFSETs; or a chosen
+frame; by default whichever of the two is closer to a T-pose, see `choose_rest_frame`: frame 0
+for the CMU files), our skin in another (an A-pose). For a mapped bone i driven by BVH joint b, let
+`d_b` be the BVH bone's rest direction (from b to the BVH joint driving our bone's tail child,
+or to b's End Site for a leaf) and `d_i` ours (tail - head), and `A_i` the smallest rotation
+taking `d_b` to `d_i`. Each frame our segment's world rotation *relative to its rest pose* is
+
+    D_i(t) = G_b(t) · G_b(rest)^-1 · A_i^-1
+
+with G the BVH joints' world rotations. Then D_i(t) d_i = G_b(t) G_b(rest)^-1 d_b, which is
+exactly the BVH bone's world direction at t: directions match, and the twist about the bone is
+the BVH's own (a vector perpendicular to the BVH bone at rest, carried to our rest pose by A_i,
+turns with our bone as the BVH's turns with its bone). The other candidate,
+R_ours(t) = R_bvh(t) · R_bvh(rest)^-1 · R_ours(rest) without A, keeps directions only where the
+two rest poses agree: it would carry the T-pose vs A-pose difference into every frame.
+Where a bone has no direction in one skeleton (the CMU Hips, Spine1 and hands have zero length
+in the BVH), A_i is its parent's (the root's: identity), so the joint's local rotation is
+transferred as it is.
+
+**Root.** Lengths are ours (bone directions from the BVH, bone lengths from our skeleton). The
+root translation is scaled by the leg-length ratio s = (our thigh + shin) / (the BVH's), averaged
+over both legs: the midpoint of our two hip joints (UpLeg heads) follows s times the BVH's, with
+the horizontal start moved to our rest position (so the clip starts where our skeleton stands);
+heights are scaled too, not shifted (the BVH's floor is our floor, z = 0). No foot grounding
+or IK: where the mocap's feet go lower than our proportions allow (the CMU walk's right heel
+by 3 cm), the tracked drive's floor contact corrects it. A BVH whose root has no position
+channels plays in place: our root stays at its rest position and only rotates.
+
+Everything is NumPy over frames and joints; units and up axis come from `scenes.bvh`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from scenes.bvh import Motion, read_bvh
+from scenes.errors import InputError
+from scenes.skeleton import Skeleton
+from sim.name_maps import BUILTIN_TABLES, NameTable, builtin_table, load_user_mapping, user_table
+
+#: Our joints that must have a BVH source.
+REQUIRED_JOINTS: tuple[str, ...] = (
+    "Hips",
+    "LeftUpLeg",
+    "LeftLeg",
+    "LeftFoot",
+    "RightUpLeg",
+    "RightLeg",
+    "RightFoot",
+    "LeftArm",
+    "LeftForeArm",
+    "RightArm",
+    "RightForeArm",
+)
+#: Bones shorter than this have no direction, metres.
+MIN_DIRECTION_LENGTH = 1e-3
+#: A child's head within this distance of a bone's tail makes it the bone's "tail child", m.
+TAIL_CHILD_TOLERANCE = 1e-4
+
+
+class RetargetError(InputError):
+    """A BVH skeleton that cannot be mapped onto ours (lists the unmapped names)."""
+
+
+@dataclass(frozen=True)
+class JointMapping:
+    """Result of mapping BVH joint names onto our skeleton.
+
+    Attributes:
+        scheme: the table used (``cmu``, ``mixamo``, ``poser``, ``user``).
+        sources: (J_ours,) int BVH joint index driving each of our joints, -1 for none.
+        unmapped: BVH joint names the table does not know (in file order).
+        ignored: BVH joint names the table knows and deliberately drops (or duplicates).
+    """
+
+    scheme: str
+    sources: np.ndarray
+    unmapped: tuple[str, ...]
+    ignored: tuple[str, ...]
+
+
+def _apply_table(
+    table: NameTable, bvh_names: tuple[str, ...], our_names: tuple[str, ...]
+) -> JointMapping:
+    index = {n: i for i, n in enumerate(our_names)}
+    sources = np.full(len(our_names), -1, dtype=np.int64)
+    unmapped, ignored = [], []
+    for b, name in enumerate(bvh_names):
+        known, target = table.lookup(name)
+        if not known:
+            unmapped.append(name)
+        elif target is None or target not in index or sources[index[target]] >= 0:
+            ignored.append(name)
+        else:
+            sources[index[target]] = b
+    return JointMapping(table.name, sources, tuple(unmapped), tuple(ignored))
+
+
+def _as_table(mapping: str | Path | dict | NameTable) -> NameTable:
+    if isinstance(mapping, NameTable):
+        return mapping
+    if isinstance(mapping, dict):
+        return user_table(mapping)
+    text = str(mapping)
+    if text in {t.name for t in BUILTIN_TABLES}:
+        return builtin_table(text)
+    return load_user_mapping(mapping)
+
+
+def map_joint_names(
+    motion: Motion,
+    skeleton: Skeleton,
+    mapping: str | Path | dict | NameTable | None = None,
+    strict: bool = False,
+) -> JointMapping:
+    """Map `motion`'s joints onto `skeleton`'s (module docstring).
+
+    Args:
+        mapping: None (best built-in table), a built-in table name, a JSON file path, a dict
+            {BVH name: our name or None} or a `NameTable`.
+        strict: fail on any BVH joint the table does not know.
+
+    Raises:
+        RetargetError: a required joint has no source, the sources contradict the hierarchy,
+            or (strict) unknown BVH joints; the message lists the unmapped BVH names.
+    """
+    names = motion.joint_names
+    if mapping is None:
+        candidates = [_apply_table(t, names, skeleton.names) for t in BUILTIN_TABLES]
+        result = max(candidates, key=lambda m: int((m.sources >= 0).sum()))
+    else:
+        result = _apply_table(_as_table(mapping), names, skeleton.names)
+    missing = [
+        n for n in REQUIRED_JOINTS if n in skeleton.names and result.sources[skeleton.index(n)] < 0
+    ]
+    if missing or (strict and result.unmapped):
+        what = f"our joints {', '.join(missing)} have no source; " if missing else ""
+        listed = ", ".join(result.unmapped) if result.unmapped else "(none)"
+        raise RetargetError(
+            f"{motion.source}: cannot map the BVH skeleton onto cmu_mb with the "
+            f"{result.scheme!r} name table: {what}unmapped BVH joints: {listed}"
+        )
+    _check_hierarchy(motion, skeleton, result)
+    return result
+
+
+def _check_hierarchy(motion: Motion, skeleton: Skeleton, mapping: JointMapping) -> None:
+    """Each mapped joint's nearest mapped ancestor must map to a BVH ancestor of its source."""
+    src = mapping.sources
+    for j, p in enumerate(skeleton.parents):
+        if src[j] < 0:
+            continue
+        a = p
+        while a >= 0 and src[a] < 0:
+            a = skeleton.parents[a]
+        if a < 0:
+            continue
+        b = int(motion.parents[src[j]])
+        while b >= 0 and b != src[a]:
+            b = int(motion.parents[b])
+        if b < 0:
+            raise RetargetError(
+                f"{motion.source}: BVH joint {motion.joint_names[src[j]]!r} (our "
+                f"{skeleton.names[j]!r}) is not below {motion.joint_names[src[a]]!r} (our "
+                f"{skeleton.names[a]!r}); the name mapping contradicts the hierarchy"
+            )
+
+
+@dataclass(frozen=True, eq=False)
+class RetargetedMotion:
+    """A motion on our skeleton: per frame, each segment's world rotation relative to its rest
+    pose and the root position.
+
+    Attributes:
+        skeleton: our rest skeleton (J joints, metres, canonical).
+        deltas: (F, J, 3, 3) world rotation of each segment relative to its rest orientation:
+            a point x of segment j at rest moves to positions[f, j] + deltas[f, j] @ (x - head_j).
+        root_positions: (F, 3) world position of our root joint, metres.
+        frame_time: seconds per frame (the BVH's).
+        source: the BVH's name.
+        mapping: how the BVH's joints were mapped.
+        alignments: (J, 3, 3) rest alignment A_i (BVH rest direction -> ours).
+        direction_joint: (J,) BVH child joint whose direction our bone follows, -1 if none.
+        direction_end: (J,) BVH End Site index our (leaf) bone follows, -1 if none.
+        scale: root translation scale (leg-length ratio).
+        in_place: True when the BVH had no root position channels.
+        rest_frame: the BVH rest used: a frame index, or None for zero rotations.
+    """
+
+    skeleton: Skeleton
+    deltas: np.ndarray
+    root_positions: np.ndarray
+    frame_time: float
+    source: str
+    mapping: JointMapping
+    alignments: np.ndarray
+    direction_joint: np.ndarray
+    direction_end: np.ndarray
+    scale: float
+    in_place: bool
+    rest_frame: int | None = None
+    _positions: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def n_frames(self) -> int:
+        """F."""
+        return int(self.deltas.shape[0])
+
+    @property
+    def fps(self) -> float:
+        """Frames per second."""
+        return 1.0 / self.frame_time
+
+    @property
+    def times(self) -> np.ndarray:
+        """(F,) seconds of each frame from the clip's start."""
+        return np.arange(self.n_frames) * self.frame_time
+
+    @property
+    def aligned(self) -> np.ndarray:
+        """(J,) bool: our bone has a BVH direction to follow (`direction_joint/end`)."""
+        return (self.direction_joint >= 0) | (self.direction_end >= 0)
+
+    def positions(self) -> np.ndarray:
+        """(F, J, 3) world position of every joint head, metres (our bone lengths)."""
+        if self._positions is None:
+            rel = _chain_positions(self.skeleton, self.deltas)
+            object.__setattr__(self, "_positions", rel + self.root_positions[:, None, :])
+        return self._positions
+
+    def slice(self, start: int, stop: int | None = None) -> RetargetedMotion:
+        """Frames [start, stop) (negative indices count from the end); InputError if empty."""
+        count = self.n_frames
+        stop = count if stop is None else stop
+        a = start + count if start < 0 else start
+        b = stop + count if stop < 0 else stop
+        if not (0 <= a < b <= count):
+            raise InputError(
+                f"{self.source}: frames {start}:{stop} are not a non-empty range inside the "
+                f"clip's {count} frames"
+            )
+        return dataclasses.replace(
+            self,
+            deltas=self.deltas[a:b],
+            root_positions=self.root_positions[a:b],
+            _positions=None if self._positions is None else self._positions[a:b],
+        )
+
+    def body_rotations(self, rest_rotations: np.ndarray) -> np.ndarray:
+        """(F, J, 3, 3) world orientation of body frames whose rest orientations are given."""
+        return self.deltas @ rest_rotations
+
+
+def _chain_positions(skeleton: Skeleton, deltas: np.ndarray) -> np.ndarray:
+    """(F, J, 3) joint positions relative to the root for world deltas (F, J, 3, 3)."""
+    out = np.zeros(deltas.shape[:2] + (3,))
+    heads = skeleton.heads
+    for j, p in enumerate(skeleton.parents):
+        if p >= 0:
+            out[:, j] = out[:, p] + deltas[:, p] @ (heads[j] - heads[p])
+    return out
+
+
+def minimal_rotation(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(3, 3) smallest rotation taking direction u to direction v (both non-zero)."""
+    u = u / np.linalg.norm(u)
+    v = v / np.linalg.norm(v)
+    axis = np.cross(u, v)
+    s, c = np.linalg.norm(axis), float(np.dot(u, v))
+    if s < 1e-12:
+        if c > 0:
+            return np.eye(3)
+        # Opposite directions: half a turn about any axis perpendicular to u.
+        helper = np.eye(3)[int(np.argmin(np.abs(u)))]
+        axis = np.cross(u, helper)
+        axis /= np.linalg.norm(axis)
+        return 2.0 * np.outer(axis, axis) - np.eye(3)
+    k = axis / s
+    kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + s * kx + (1.0 - c) * (kx @ kx)
+
+
+def _bvh_rest(motion: Motion, rest_frame: int | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rest joint positions (J, 3), world rotations (J, 3, 3), End Site positions (E, 3)."""
+    if rest_frame is None:
+        rot = np.broadcast_to(np.eye(3), (motion.n_joints, 3, 3)).copy()
+        return motion.rest_positions(), rot, motion.rest_end_site_positions()
+    if not 0 <= rest_frame < motion.n_frames:
+        raise InputError(
+            f"{motion.source}: rest frame {rest_frame} is outside the clip's {motion.n_frames} "
+            "frames"
+        )
+    one = motion.slice(rest_frame, rest_frame + 1)
+    pos, rot = one.forward_kinematics()
+    return pos[0], rot[0], one.end_site_positions()[0]
+
+
+#: Limb bones scored by the "auto" rest choice: (our joint, our child, reference direction).
+_T_POSE_BONES: tuple[tuple[str, str, tuple[float, float, float]], ...] = (
+    ("LeftUpLeg", "LeftLeg", (0.0, 0.0, -1.0)),
+    ("LeftLeg", "LeftFoot", (0.0, 0.0, -1.0)),
+    ("RightUpLeg", "RightLeg", (0.0, 0.0, -1.0)),
+    ("RightLeg", "RightFoot", (0.0, 0.0, -1.0)),
+    ("LeftArm", "LeftForeArm", (1.0, 0.0, 0.0)),
+    ("LeftForeArm", "LeftHand", (1.0, 0.0, 0.0)),
+    ("RightArm", "RightForeArm", (-1.0, 0.0, 0.0)),
+    ("RightForeArm", "RightHand", (-1.0, 0.0, 0.0)),
+)
+
+
+def choose_rest_frame(motion: Motion, skeleton: Skeleton, sources: np.ndarray) -> int | None:
+    """The BVH rest pose for `rest_frame="auto"`: zero rotations (None) or frame 0, whichever
+    is closer to a T-pose with vertical legs (sum of the limb bones' angles to -Z / +-X).
+
+    Only the twist about each bone depends on this choice (directions always match), and a
+    twist is carried over relative to the BVH's rest: the rest should be a neutral pose. The
+    CMU conversions' OFFSET pose splays the legs by 21 degrees, which rolls the feet by as much;
+    their frame 0 is a proper T-pose. Mixamo-style files rest in a T-pose at zero rotations and
+    start animating at frame 0.
+    """
+    scores = []
+    for candidate in (None, 0):
+        pos, _, _ = _bvh_rest(motion, candidate)
+        total = 0.0
+        for bone, child, ref in _T_POSE_BONES:
+            b, c = sources[skeleton.index(bone)], sources[skeleton.index(child)]
+            if b < 0 or c < 0:
+                continue
+            d = pos[c] - pos[b]
+            norm = np.linalg.norm(d)
+            if norm > MIN_DIRECTION_LENGTH:
+                total += float(np.arccos(np.clip(np.dot(d / norm, ref), -1.0, 1.0)))
+        scores.append(total)
+    return 0 if scores[1] < scores[0] else None
+
+
+def _leg_length(points: np.ndarray, hip: int, knee: int, ankle: int) -> float:
+    return float(
+        np.linalg.norm(points[knee] - points[hip]) + np.linalg.norm(points[ankle] - points[knee])
+    )
+
+
+def retarget(
+    motion: Motion,
+    skeleton: Skeleton,
+    mapping: str | Path | dict | NameTable | None = None,
+    *,
+    strict: bool = False,
+    rest_frame: int | str | None = "auto",
+    root_scale: float | None = None,
+) -> RetargetedMotion:
+    """Retarget `motion` onto `skeleton` (module docstring).
+
+    Args:
+        motion: a parsed BVH (canonical frame, metres: `scenes.bvh.read_bvh`).
+        skeleton: our rest skeleton.
+        mapping: joint-name mapping, see `map_joint_names`.
+        strict: fail on BVH joints the name table does not know.
+        rest_frame: BVH frame taken as its rest pose; None = zero rotations (the OFFSETs);
+            "auto" = whichever of the two is closer to a T-pose (`choose_rest_frame`). Retarget
+            the whole clip and slice the result (`RetargetedMotion.slice`, `load_motion`) so
+            that a clip's rest does not depend on the frames kept.
+        root_scale: override the leg-length ratio.
+
+    Returns:
+        The `RetargetedMotion` (same frame count and frame time as `motion`).
+    """
+    m = map_joint_names(motion, skeleton, mapping, strict)
+    src = m.sources
+    if rest_frame == "auto":
+        rest_frame = choose_rest_frame(motion, skeleton, src)
+    elif isinstance(rest_frame, str):
+        raise InputError(f"rest_frame must be a frame index, None or 'auto', got {rest_frame!r}")
+    rest_pos, rest_rot, rest_end = _bvh_rest(motion, rest_frame)
+    count = len(skeleton.names)
+    bones = skeleton.bone_vectors
+    bone_len = np.linalg.norm(bones, axis=1)
+    children: list[list[int]] = [[] for _ in range(count)]
+    for j, p in enumerate(skeleton.parents):
+        if p >= 0:
+            children[p].append(j)
+    bvh_children: list[list[int]] = [[] for _ in motion.joint_names]
+    for b, p in enumerate(motion.parents):
+        if p >= 0:
+            bvh_children[p].append(b)
+    bvh_ends: list[list[int]] = [[] for _ in motion.joint_names]
+    for e, p in enumerate(motion.end_site_parents):
+        bvh_ends[p].append(e)
+
+    direction_joint = np.full(count, -1, dtype=np.int64)
+    direction_end = np.full(count, -1, dtype=np.int64)
+    align = np.empty((count, 3, 3))
+    for j, p in enumerate(skeleton.parents):
+        align[j] = np.eye(3) if p < 0 else align[p]
+        b = src[j]
+        if b < 0 or bone_len[j] < MIN_DIRECTION_LENGTH:
+            continue
+        target = None
+        tail_children = [
+            c
+            for c in children[j]
+            if np.linalg.norm(skeleton.heads[c] - skeleton.tails[j]) < TAIL_CHILD_TOLERANCE
+        ]
+        for c in tail_children:
+            if src[c] >= 0 and motion.parents[src[c]] == b:
+                target = ("joint", int(src[c]))
+                break
+        if target is None and not tail_children:
+            if len(bvh_ends[b]) == 1 and not bvh_children[b]:
+                target = ("end", bvh_ends[b][0])
+        if target is None:
+            cands = [("joint", c) for c in bvh_children[b]] + [("end", e) for e in bvh_ends[b]]
+            if len(cands) == 1:
+                target = cands[0]
+        if target is None:
+            continue
+        kind, k = target
+        d_bvh = (rest_pos[k] if kind == "joint" else rest_end[k]) - rest_pos[b]
+        if np.linalg.norm(d_bvh) < MIN_DIRECTION_LENGTH:
+            continue
+        align[j] = minimal_rotation(d_bvh, bones[j])
+        if kind == "joint":
+            direction_joint[j] = k
+        else:
+            direction_end[j] = k
+
+    _, world = motion.forward_kinematics()
+    frames = motion.n_frames
+    deltas = np.empty((frames, count, 3, 3))
+    for j, p in enumerate(skeleton.parents):
+        b = src[j]
+        if b >= 0:
+            deltas[:, j] = world[:, b] @ (rest_rot[b].T @ align[j].T)
+        elif p >= 0:
+            deltas[:, j] = deltas[:, p]
+        else:
+            deltas[:, j] = np.eye(3)
+
+    root_positions, scale, in_place = _root_path(
+        motion, skeleton, src, deltas, rest_pos, root_scale
+    )
+    return RetargetedMotion(
+        skeleton=skeleton,
+        deltas=deltas,
+        root_positions=root_positions,
+        frame_time=float(motion.frame_time),
+        source=motion.source,
+        mapping=m,
+        alignments=align,
+        direction_joint=direction_joint,
+        direction_end=direction_end,
+        scale=scale,
+        in_place=in_place,
+        rest_frame=rest_frame,
+    )
+
+
+def _root_path(
+    motion: Motion,
+    skeleton: Skeleton,
+    src: np.ndarray,
+    deltas: np.ndarray,
+    bvh_rest: np.ndarray,
+    root_scale: float | None,
+) -> tuple[np.ndarray, float, bool]:
+    """Root positions (F, 3), the scale used, and whether the clip plays in place."""
+    legs = [
+        tuple(skeleton.index(f"{side}{part}") for part in ("UpLeg", "Leg", "Foot"))
+        for side in ("Left", "Right")
+    ]
+    ours = np.mean([_leg_length(skeleton.heads, *leg) for leg in legs])
+    theirs = np.mean([_leg_length(bvh_rest, *(src[k] for k in leg)) for leg in legs])
+    if not theirs > 0.0:
+        raise RetargetError(f"{motion.source}: the BVH's legs have zero length")
+    scale = float(ours / theirs) if root_scale is None else float(root_scale)
+    frames = motion.n_frames
+    root = skeleton.parents.tolist().index(-1)
+    if motion.root_translation() is None:
+        return np.broadcast_to(skeleton.heads[root], (frames, 3)).copy(), scale, True
+    hips = [leg[0] for leg in legs]
+    bvh_pos, _ = motion.forward_kinematics()
+    bvh_centre = bvh_pos[:, [src[h] for h in hips]].mean(axis=1)
+    our_centre_rest = skeleton.heads[hips].mean(axis=0)
+    target = scale * bvh_centre
+    target[:, :2] += our_centre_rest[:2] - target[0, :2]
+    rel = _chain_positions(skeleton, deltas)[:, hips].mean(axis=1)
+    return target - rel, scale, False
+
+
+def load_motion(
+    path: str | Path,
+    skeleton: Skeleton,
+    *,
+    unit: str | float = "auto",
+    up: str = "Y",
+    frames: tuple[int, int | None] | None = None,
+    mapping: str | Path | dict | NameTable | None = None,
+    strict: bool = False,
+    rest_frame: int | str | None = "auto",
+) -> RetargetedMotion:
+    """Read a BVH file, retarget the whole clip onto `skeleton`, then keep frames [a, b)."""
+    motion = read_bvh(path, unit=unit, up=up)
+    moved = retarget(motion, skeleton, mapping, strict=strict, rest_frame=rest_frame)
+    return moved if frames is None else moved.slice(*frames)
