@@ -1,0 +1,58 @@
+"""`--set name=value` for parameter dataclasses (FitParams, SimParams): one parser, clear errors."""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+from collections.abc import Sequence
+
+from scenes.errors import InputError
+
+
+def parse_assignments(items: Sequence[str] | None) -> dict[str, str]:
+    """['a=1', 'b=x'] -> {'a': '1', 'b': 'x'}; InputError for an item without '='."""
+    out: dict[str, str] = {}
+    for item in items or ():
+        name, sep, value = item.partition("=")
+        if not sep or not name.strip():
+            raise InputError(f"--set {item!r}: expected NAME=VALUE")
+        out[name.strip()] = value.strip()
+    return out
+
+
+def _convert(name: str, value: str, kind) -> object:
+    """Convert text to the field type `kind` (bool, int, float, str, or dict[str, float] written
+    as `key:number,key:number`)."""
+    expected = getattr(kind, "__name__", str(kind))
+    try:
+        if kind is bool:
+            flags = {"1": True, "true": True, "yes": True, "on": True}
+            flags |= {"0": False, "false": False, "no": False, "off": False}
+            return flags[value.lower()]
+        if kind in (int, float, str):
+            return kind(value)
+        if typing.get_origin(kind) is dict:
+            expected = "key:number,key:number"
+            out = {}
+            for pair in filter(None, value.split(",")):
+                key, sep, number = pair.partition(":")
+                if not sep:
+                    raise ValueError(pair)
+                out[key.strip()] = float(number)
+            return out
+    except (KeyError, ValueError):
+        raise InputError(f"--set {name}={value}: expected {expected}") from None
+    raise InputError(f"--set {name}: a parameter of type {kind} cannot be set from the CLI")
+
+
+def apply_settings(params, assignments: dict[str, str]):
+    """A copy of the dataclass `params` with `assignments` converted to each field's type,
+    validated with `params.validate()`. Unknown names are listed with the known ones."""
+    hints = typing.get_type_hints(type(params))
+    known = [f.name for f in dataclasses.fields(params)]
+    changes = {}
+    for name, value in assignments.items():
+        if name not in known:
+            raise InputError(f"--set {name}: unknown parameter; known: {', '.join(known)}")
+        changes[name] = _convert(name, value, hints[name])
+    return dataclasses.replace(params, **changes).validate()
