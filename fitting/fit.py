@@ -79,6 +79,32 @@ class FitParams:
 Progress = Callable[[str], None]
 
 
+#: A least-squares Bezier through clustered or wrapping via points can swing far off the action
+#: line (measured on MyoFullBody: 64 of 416 curves leave the site polyline by > 2 cm, FCU by
+#: 33 cm). Where it strays further than this from the polyline, slices sit on the polyline.
+BEZIER_TOLERANCE_M = 0.005
+BEZIER_TOLERANCE_REL = 0.05
+
+
+def polyline_points(line: np.ndarray, fractions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Points (S,3) at arc-length `fractions` (S,) of the polyline `line` (P,3), and unit
+    tangents (S,3) there (central differences over 2% of the length, so corners are eased)."""
+    seg = np.linalg.norm(np.diff(line, axis=0), axis=1)
+    arc = np.concatenate([[0.0], np.cumsum(seg)])
+    total = arc[-1]
+
+    def at(f: np.ndarray) -> np.ndarray:
+        target = np.clip(f, 0.0, 1.0) * total
+        return np.stack([np.interp(target, arc, line[:, k]) for k in range(3)], axis=1)
+
+    points = at(fractions)
+    d = at(fractions + 0.02) - at(fractions - 0.02)
+    norms = np.linalg.norm(d, axis=1, keepdims=True)
+    fallback = (line[-1] - line[0]) / max(np.linalg.norm(line[-1] - line[0]), 1e-12)
+    tangents = np.where(norms > 1e-12, d / np.maximum(norms, 1e-12), fallback)
+    return points, tangents
+
+
 def _muscle_slices(generic, placement, params: FitParams):
     """Stage 2: eq. 1 scaled PCSA slices on the fitted action lines.
 
@@ -99,17 +125,21 @@ def _muscle_slices(generic, placement, params: FitParams):
     radii = np.zeros((count, s))
     for m, muscle in enumerate(generic.muscles):  # 416 small curve fits
         rest = slices_from_pcsa(muscle.sites, muscle.radius, s, params.belly_profile)
-        here = slices_from_pcsa(
-            fitted[offsets[m] : offsets[m + 1]], muscle.radius, s, params.belly_profile
-        )
+        line = fitted[offsets[m] : offsets[m + 1]]
+        here = slices_from_pcsa(line, muscle.radius, s, params.belly_profile)
         scaled = np.einsum("ab,skb->ska", eq1[m, :3, :3], rest.axes)
-        tangent = here.frames[:, :, 2]
+        here_centres, tangent = here.centres, here.frames[:, :, 2]
+        on_line, line_tangent = polyline_points(line, here.fractions)
+        length = np.linalg.norm(np.diff(line, axis=0), axis=1).sum()
+        straying = np.linalg.norm(here_centres - on_line, axis=1).max()
+        if straying > max(BEZIER_TOLERANCE_M, BEZIER_TOLERANCE_REL * length):
+            here_centres, tangent = on_line, line_tangent
         in_plane = (
             scaled - np.einsum("ska,sa->sk", scaled, tangent)[..., None] * tangent[:, None, :]
         )
         length = np.linalg.norm(scaled, axis=2, keepdims=True)
         axes[m] = in_plane / np.linalg.norm(in_plane, axis=2, keepdims=True) * length
-        centres[m], fractions[m] = here.centres, here.fractions
+        centres[m], fractions[m] = here_centres, here.fractions
         radii[m] = rest.semi_axes.mean(axis=1)
     seg_len = np.linalg.norm(np.diff(fitted, axis=0), axis=1)
     seg_len[offsets[1:-1] - 1] = 0.0  # no length between one muscle's last and next's first site
@@ -210,7 +240,7 @@ def fit_body(
         bone_vertices=bone_v,
         bone_faces=bone_f,
         bone_offsets=bone_vo,
-        bone_names=[b.name for b in generic.bones],
+        bone_names=[b.mesh for b in generic.bones],
         slice_centres=morph.centres,
         slice_axes=morph.axes,
         muscle_names=[m.name for m in generic.muscles],
@@ -219,6 +249,9 @@ def fit_body(
         cross_scale=segments.cross_scale,
         n_samples=params.n_rays,
         device=device,
+        muscle_origins=sites[site_off[:-1]],
+        muscle_insertions=sites[site_off[1:] - 1],
+        sagittal_x=float(body.skeleton.heads[0, 0]),
     )
     done("criteria")
 

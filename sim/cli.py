@@ -22,6 +22,18 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return demo.run(args)
 
 
+def _cmd_fit(args: argparse.Namespace) -> int:
+    from sim.commands import fit
+
+    return fit.run(args)
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from sim.commands import bench
+
+    return bench.run(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="anatomorph",
@@ -55,6 +67,49 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--out", default="out/demo", help="output folder (default: out/demo)")
     p.set_defaults(func=_cmd_demo)
+
+    p = sub.add_parser(
+        "fit",
+        help="fit the generic bones and muscles inside a skin -> NAME.fit.npz (+ NAME.xml)",
+        description=(
+            "Fit the generic anatomical model (MyoFullBody: 102 bones, 416 muscles) inside a "
+            "skin: scale it onto the skin skeleton (paper §4.2, fingers and toes included), "
+            "give the muscles eq. 1 scaled PCSA slices (§4.3), morph them to fill the room "
+            "between bones and skin (§4.4), and measure the fit. Writes the fitted model "
+            "(.npz), its MuJoCo articulated body (MJCF, same name with .xml) and optionally a "
+            "JSON report of the fit-quality criteria."
+        ),
+    )
+    source = p.add_mutually_exclusive_group(required=True)
+    source.add_argument("--body", help="a built-in body (see `anatomorph bodies`)")
+    source.add_argument("--skin", help="your own skin mesh (OBJ, PLY, STL, GLB); needs --skeleton")
+    p.add_argument("--skeleton", help="skeleton JSON for --skin (schema in README)")
+    p.add_argument("-o", "--output", required=True, help="fitted model to write (.npz)")
+    p.add_argument("--report", help="also write the fit-quality criteria as JSON here")
+    p.add_argument(
+        "--set",
+        action="append",
+        metavar="NAME=VALUE",
+        help="fit parameter, repeatable: cross_ratio (0.4), fat_margin (0.003 m), "
+        "max_dilation (2.5), n_slices (5), n_rays (20), morph_method (direct|iterative), "
+        "belly_profile (sine|uniform), fit_bones_inside (true), "
+        "cross_scale_override (SEGMENT:FACTOR,...)",
+    )
+    p.add_argument("--no-mjcf", action="store_true", help="do not write the MuJoCo model")
+    p.set_defaults(func=_cmd_fit)
+
+    p = sub.add_parser(
+        "bench",
+        help="measure speed: drive, fit, frame, usd (medians on this machine)",
+        description="Run the speed benchmarks and compare them with the targets.",
+    )
+    p.add_argument(
+        "target", nargs="?", default="all", choices=["drive", "fit", "frame", "usd", "all"]
+    )
+    p.add_argument("--json", help="also write the results as JSON here")
+    p.add_argument("--repeats", type=int, default=3, help="repeats per measurement (median)")
+    p.add_argument("--body", default="john", help="built-in body to measure on (default: john)")
+    p.set_defaults(func=_cmd_bench)
     return parser
 
 
@@ -70,6 +125,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except InputError as exc:
         print(f"anatomorph {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except RuntimeError as exc:
+        # numerical trouble (sim.drive.SimulationError, fitting errors) names frame and part
+        if type(exc).__module__.split(".")[0] not in ("sim", "fitting", "scenes", "exports"):
+            raise
+        print(f"anatomorph {args.command}: error: {exc}", file=sys.stderr)
+        return 3
     except KeyboardInterrupt:
         print(f"anatomorph {args.command}: interrupted", file=sys.stderr)
         return 130

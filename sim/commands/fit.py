@@ -1,0 +1,98 @@
+"""`anatomorph fit`: fit the generic model into a built-in body or a user skin."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from scenes.errors import InputError
+
+STAGES = ("load", "scale", "resample", "morph", "criteria")
+
+
+def _writable_output(path: Path, suffix: str) -> Path:
+    if path.suffix != suffix:
+        raise InputError(f"{path}: expected a {suffix} file name")
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise InputError(f"{path}: folder {parent} does not exist")
+    if not os.access(parent, os.W_OK):
+        raise InputError(f"{path}: folder {parent} is not writable")
+    return path
+
+
+def _write_json_atomically(path: Path, payload: dict) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            json.dump(payload, fh, indent=1, sort_keys=True)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def load_body(args: argparse.Namespace):
+    """The Body named by --body, or read from --skin/--skeleton."""
+    from scenes.body import builtin_body, load_user_body
+
+    if args.body:
+        return builtin_body(args.body)
+    if not args.skeleton:
+        raise InputError("--skin needs --skeleton SKELETON.json (joint positions, see README)")
+    return load_user_body(args.skin, args.skeleton)
+
+
+def run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from fitting.fit import FitParams, fit_body
+    from sim.commands.runtime import quiet_warp
+    from sim.commands.settings import apply_settings, parse_assignments
+
+    output = _writable_output(Path(args.output), ".npz")
+    report_path = _writable_output(Path(args.report), ".json") if args.report else None
+    params = apply_settings(FitParams(), parse_assignments(args.set))
+    quiet_warp()
+    start = time.perf_counter()
+    body = load_body(args)
+    bar = tqdm(total=len(STAGES), desc="fit", unit="stage", file=sys.stderr, disable=None)
+
+    def progress(stage: str) -> None:
+        if bar.n < STAGES.index(stage):
+            bar.update(STAGES.index(stage) - bar.n)
+        bar.set_postfix_str(stage)
+
+    model = fit_body(body, params, progress=progress)
+    bar.update(len(STAGES) - bar.n)
+    bar.close()
+    from fitting.criteria import format_criteria_table
+
+    mjcf = None
+    if not args.no_mjcf:
+        from sim.articulated import articulated_from_fitted
+
+        mjcf = output.with_suffix("").with_suffix(".xml")
+        if output.name.endswith(".fit.npz"):
+            mjcf = output.with_name(output.name[: -len(".fit.npz")] + ".xml")
+        articulated_from_fitted(model).save_mjcf(mjcf)
+    model.save(output)
+    if report_path:
+        _write_json_atomically(report_path, model.metadata)
+    seconds = model.metadata["stage_seconds"]
+    print(f"fitted {body.name}: {len(model.muscle_names)} muscles, {len(model.bone_names)} bones")
+    print("stage seconds: " + ", ".join(f"{k} {v:.2f}" for k, v in seconds.items()))
+    print(f"total {time.perf_counter() - start:.2f} s")
+    print(format_criteria_table(model.metadata["criteria"]))
+    print(f"limits that stopped the slices: {model.metadata['limit_counts']}")
+    print(
+        f"wrote {output}"
+        + (f", {mjcf}" if mjcf else "")
+        + (f", {report_path}" if report_path else "")
+    )
+    return 0
