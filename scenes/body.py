@@ -41,14 +41,13 @@ from __future__ import annotations
 import functools
 import json
 import math
-import os
-import tempfile
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from scenes.atomic import write_text_atomic
 from scenes.errors import InputError, SkinError
 from scenes.frames import MAKEHUMAN_UNIT_M, yup_points_to_canonical
 from scenes.skeleton import JOINT_INDEX, JOINT_NAMES, JOINT_PARENTS, JOINT_TABLE, Skeleton
@@ -431,15 +430,7 @@ def save_skeleton_json(body: Body, path: str | Path) -> None:
 
 
 def _write_text_atomic(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent or ".", prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_text_atomic(path, text)
 
 
 # --- user skins -------------------------------------------------------------------------------

@@ -38,7 +38,6 @@ import gzip
 import hashlib
 import io
 import json
-import os
 import re
 import subprocess
 import sys
@@ -48,6 +47,7 @@ from pathlib import Path
 
 import numpy as np
 
+from scenes.atomic import write_bytes_atomic
 from scenes.skeleton import JOINT_INDEX, JOINT_NAMES, JOINT_TABLE
 
 ANNY_REQUIREMENT = "anny==0.6.2"
@@ -361,16 +361,7 @@ def download_wheel(dest: Path) -> Path:
 
 
 def _write_atomic(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_bytes_atomic(path, data)
 
 
 def compare(arrays: dict[str, np.ndarray], path: Path, data: bytes) -> list[str]:

@@ -45,14 +45,13 @@ One body per skeleton segment; segment i moves with joint i. Conventions:
 from __future__ import annotations
 
 import functools
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from scenes.atomic import write_text_atomic
 from scenes.body import mesh_volume
 from scenes.errors import SkinError
 from scenes.frames import quat_xyzw_to_wxyz
@@ -182,17 +181,7 @@ class ArticulatedBody:
             check.body_mass, model.body_mass, rtol=1e-4, atol=1e-9
         ):
             raise RuntimeError("the MJCF written by MjSpec.to_xml does not reload the same model")
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as fh:
-                fh.write(xml)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-        return path
+        return write_text_atomic(path, xml)
 
 
 # -- rotations -----------------------------------------------------------------------------------

@@ -6,10 +6,10 @@ import argparse
 import json
 import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
+from scenes.atomic import write_text_atomic
 from scenes.errors import InputError
 
 STAGES = ("load", "scale", "resample", "morph", "criteria")
@@ -27,14 +27,7 @@ def _writable_output(path: Path, suffix: str) -> Path:
 
 
 def _write_json_atomically(path: Path, payload: dict) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(payload, fh, indent=1, sort_keys=True)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_text_atomic(path, json.dumps(payload, indent=1, sort_keys=True) + "\n")
 
 
 def load_body(args: argparse.Namespace):
