@@ -63,7 +63,9 @@ def test_demo_runs_on_real_data_and_writes_outputs(tmp_path):
     result = _run("demo", "--out", str(tmp_path))
     assert result.returncode == 0, result.stderr
     assert "416 muscles" in result.stdout
-    assert "317 frames at 120 fps" in result.stdout
-    assert "of bone vertices inside the skin" in result.stdout
-    assert (tmp_path / "john.obj").stat().st_size > 100_000
+    assert "316 frames at 120 fps" in result.stdout
+    assert "muscle samples inside skin         100.00 %" in result.stdout
+    assert "tracked vs kinematic joint positions" in result.stdout
+    assert (tmp_path / "john.fit.npz").stat().st_size > 1_000_000
+    assert (tmp_path / "john.xml").read_text().startswith("<mujoco")
     assert (tmp_path / "john.skeleton.json").is_file()

@@ -295,7 +295,7 @@ BENCHMARKS: dict[str, Benchmark] = {
             "usd",
             "USD export of the animation",
             functools.partial(_per_frame_bench, function="bench_usd"),
-            requires="sim.bench_usd",
+            requires="exports.bench_usd",
         ),
     )
 }

@@ -1,14 +1,15 @@
 """`anatomorph demo`: the most complete pipeline that exists, on the real built-in data.
 
-Today that is: the generic model (MyoFullBody), the built-in body `john`, the CMU walk clip, and
-the first fitting stage (the generic bones scaled and placed inside john's skin). The end-to-end
-demo (mocap -> MuJoCo -> Warp deformation -> USD) replaces this when those stages land; until
-then the demo says so and prints only what was really computed.
+Today: fit the generic model (MyoFullBody) inside the built-in body `john`, build its MuJoCo
+articulated body, retarget the CMU walk clip onto it and drive it in both modes. Warp
+deformation and USD export join when those stages land; until then the demo says so and prints
+only what it really computed.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
@@ -18,8 +19,10 @@ def _stage(title: str) -> float:
     return time.perf_counter()
 
 
-def _done(start: float) -> None:
-    print(f"   ({time.perf_counter() - start:.2f} s)")
+def _done(start: float) -> float:
+    seconds = time.perf_counter() - start
+    print(f"   ({seconds:.2f} s)")
+    return seconds
 
 
 def run(args: argparse.Namespace) -> int:
@@ -28,62 +31,62 @@ def run(args: argparse.Namespace) -> int:
     from sim.commands.runtime import quiet_warp
 
     quiet_warp()
-    from fitting.place_bones import place_generic_model
+    from fitting.criteria import format_criteria_table
+    from fitting.fit import fit_body
     from scenes.body import builtin_body, save_skeleton_json
-    from scenes.bvh import read_bvh
-    from scenes.generic_model import load_generic_model
-    from scenes.inside import points_inside
     from scenes.mocap import WALK
+    from sim.articulated import articulated_from_fitted
+    from sim.drive import drive
+    from sim.retarget import load_motion
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    print("anatomorph demo: the pipeline as far as it exists today (generic model, built-in")
-    print("body, motion capture, bone placement). Mocap playback to USD is not built yet.")
+    print("anatomorph demo: john + the CMU walk, as far as the pipeline goes today")
+    print("(fit -> MuJoCo body -> mocap drive; Warp deformation and USD export come next).")
 
-    t = _stage("generic model: MyoFullBody from musclemimic-models")
-    generic = load_generic_model()
-    s = generic.summary()
-    print(
-        f"   {s['bones']} bone meshes ({s['bone_vertices']:,} vertices), {s['muscles']} muscles "
-        f"({s['sites']} sites), {s['skeleton_joints']} skeleton joints, "
-        f"height {s['height_m']:.3f} m, bone volume {s['bone_volume_m3'] * 1000:.2f} L"
-    )
-    _done(t)
-
-    t = _stage("built-in body: john (MakeHuman, CC0)")
+    t = _stage("fit: MyoFullBody (102 bones, 416 muscles) inside john (MakeHuman, CC0)")
     body = builtin_body("john")
-    print(
-        f"   {len(body.vertices):,} vertices, {len(body.faces):,} triangles, "
-        f"height {body.height_m:.3f} m, mass {body.mass_kg:.1f} kg (volume x 1000 kg/m^3)"
-    )
-    mesh_path = out / "john.obj"
-    body.to_trimesh().export(mesh_path)
+    model = fit_body(body)
+    fit_path = model.save(out / "john.fit.npz")
     save_skeleton_json(body, out / "john.skeleton.json")
-    print(f"   wrote {mesh_path} and {out / 'john.skeleton.json'} (a template for your own skins)")
+    seconds = model.metadata["stage_seconds"]
+    print("   stages: " + ", ".join(f"{k} {v:.2f} s" for k, v in seconds.items()))
+    for line in format_criteria_table(model.metadata["criteria"]).splitlines():
+        print("   " + line)
     _done(t)
 
-    t = _stage(f"motion: {WALK.name} (CMU subject 7, trial 1)")
-    motion = read_bvh(WALK)
-    positions, _ = motion.forward_kinematics()
-    hips = positions[1:, motion.index("Hips")]
-    travelled = np.linalg.norm(hips[-1, :2] - hips[0, :2])
+    t = _stage("MuJoCo articulated body from the fitted skeleton")
+    art = articulated_from_fitted(model)
+    mjcf = art.save_mjcf(out / "john.xml")
     print(
-        f"   {motion.n_joints} joints, {motion.n_frames} frames at {motion.fps:.0f} fps "
-        f"({motion.duration:.2f} s), unit {motion.unit_m:.6f} m, hips travel {travelled:.2f} m"
+        f"   {len(art.masses)} segments, mass {art.masses.sum():.1f} kg, "
+        f"{len(art.excluded_pairs)} excluded collision pairs -> {mjcf}"
     )
     _done(t)
 
-    t = _stage("fitting, §4.2 steps 1-4: generic bones placed inside john")
-    placement = place_generic_model(generic, body)
-    verts = np.concatenate([b.vertices for b in generic.bones])
-    bodies = [b.body for b in generic.bones for _ in range(len(b.vertices))]
-    placed = placement.apply_body_points(verts, bodies)
-    inside = points_inside(body.vertices, body.faces, placed)
+    t = _stage(f"motion: {WALK.name} (CMU subject 7, trial 1) retargeted onto john")
+    motion = load_motion(WALK, model.skeleton, frames=(1, None))  # frame 0: converter T-pose
     print(
-        f"   {len(placement.maps.names)} maps (31 segments + finger/toe bones); "
-        f"{inside.mean() * 100:.1f}% of bone vertices inside the skin"
+        f"   {len(motion.deltas)} frames at {motion.fps:.0f} fps, "
+        f"root scaled by {motion.scale:.3f} (leg-length ratio)"
     )
     _done(t)
-    print("\nNext stages (muscle morphing, MuJoCo drive, Warp deformation, USD) are not in this")
-    print(f"build yet. Outputs are in {out}/.")
+
+    results = {}
+    for mode in ("kinematic", "tracked"):
+        t = _stage(f"drive: {mode}")
+        start = time.perf_counter()
+        results[mode] = drive(art, motion, mode=mode)
+        per_frame = (time.perf_counter() - start) / len(results[mode].positions) * 1000
+        print(f"   {per_frame:.3f} ms per mocap frame")
+        _done(t)
+    err = np.linalg.norm(results["tracked"].positions - results["kinematic"].positions, axis=2)
+    lowest = results["tracked"].positions[..., 2].min()
+    print(
+        f"\ntracked vs kinematic joint positions: mean {err.mean() * 1000:.1f} mm, "
+        f"max {err.max() * 1000:.1f} mm; lowest segment origin {lowest * 1000:.1f} mm"
+    )
+    print(f"\nWrote {fit_path}, {mjcf} (open it in MuJoCo's viewer: `python -m mujoco.viewer")
+    print(f"--mjcf {mjcf}`) and {out / 'john.skeleton.json'} (a template for your own skins).")
+    print("Not built yet: Warp deformation per frame and USD export.", file=sys.stderr)
     return 0
