@@ -1,0 +1,707 @@
+"""Rest-time skin anchoring (paper §5, Wilhelms & Van Gelder 1997) and the skin's edge springs.
+
+Every skin vertex is tied to the underlying component nearest to it, found with Warp mesh
+queries (`wp.mesh_query_point_no_sign`) against the muscle surfaces and the bones:
+
+- a **muscle part**: muscle m has S slices and S + 1 parts: part 0 from its origin site to
+  slice 0, part p from slice p-1 to slice p, part S from slice S-1 to its insertion site. Its
+  surface for the query is the lofted ellipse rings (`n_around` points) with fans to the end
+  sites. Part p is anchored in the hexahedron spanned by rectangles p and p + 1 of the muscle's
+  S + 2 rectangles: rectangle k + 1 is slice k's box (centre c, half-axes box_scale * (A0, A1),
+  the ellipse axes stretched to at least `min_box` so that thin muscles do not give
+  ill-conditioned maps), rectangle 0 (S + 1) is the origin (insertion) site with
+  `end_box_fraction` times the first (last) slice's box axes. Parts that span a joint (the
+  joint's projection on the action line falls between their two rectangles, and
+  `joint_part_margin` parts either side) are skipped with `skip_joint_parts`: their hexahedra
+  blend two segments' motions linearly, and around a bent joint that collapses the skin like
+  linear blend skinning. Muscles whose slices lie farther than `max_centre_offset` from their
+  site polyline are skipped too: their slices do not follow the line, so their hexahedra would
+  swing on long lever arms. The vertex's parametric
+  trilinear coordinates (u, v, w), x = (1-w)(c0 + u a0 + v b0) + w (c1 + u a1 + v b1), are
+  solved by Newton iterations; vertices outside the box get extrapolated coordinates. Muscles
+  with a slice thinner than `min_semi_axis` (degenerate slices of the fit) are not used.
+- a **bone**: the bones of one segment together are one component; the anchor is the vertex's
+  rest position, i.e. rigid local coordinates of the segment (rest transforms are identity).
+
+With `k_nearest` > 1 the k nearest components (distinct muscles or segments, distances to their
+surfaces) are blended with weights smoothstep(1 - (d_i - d_0) / blend_width), so a vertex
+between two components follows both and the seams between parts do not crease. A muscle
+candidate whose Newton solve fails (no convergence, a folded map, or coordinates beyond
+`max_extrapolation`) is dropped if it is a blend partner, and becomes a rigid anchor on the
+segment of the nearest bone if it is the closest component (`Anchors.fallbacks` counts those).
+
+Springs: every skin edge, with its rest length, as an edge list and as a CSR adjacency (both
+directions) for the deterministic Jacobi gather of `sim.deform_kernels.relax_springs`.
+
+The result, `Anchors`, is plain arrays (`to_arrays` / `from_arrays`) to be stored in the
+`FittedModel` file. The per-frame evaluation is `sim.deform_kernels.anchor_skin`;
+`evaluate_anchors` is its NumPy float64 reference.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+
+from scenes.errors import InputError
+
+KIND_BONE = 0
+KIND_MUSCLE = 1
+#: Prefix of the `Anchors.to_arrays` keys.
+ARRAY_PREFIX = "anchor_"
+
+
+@dataclass(frozen=True)
+class AnchorParams:
+    """Settings of the anchoring (SI units).
+
+    Attributes:
+        k_nearest: components blended per vertex (1: the closest only).
+        blend_width: a candidate farther than d_0 + blend_width (m) gets weight 0.
+        min_box: smallest half-extent (m) of a hexahedron rectangle along each slice axis.
+        end_box_fraction: end rectangles' half-axes / the adjacent slice box's (1: the end
+            parts are prisms, which extrapolate far better than tapered boxes).
+        max_extrapolation: trilinear solutions with |u| or |v| above this, or w outside
+            [-max_extrapolation / 4, 1 + max_extrapolation / 4], are rejected (far outside a
+            box the map is ill-conditioned).
+        max_centre_offset: muscles with a slice centre farther than this (m) from their site
+            polyline are not anchored to (their slices do not follow their action line).
+        skip_joint_parts: do not anchor to muscle parts that span a joint (module doc).
+        joint_part_margin: also skip this many parts on either side of such a part (they sit
+            on the straight action line through the joint and swing with it).
+        min_semi_axis: muscles with a slice semi-axis below this (m) are not anchored to.
+        n_around: points per ring of the muscle surfaces used for the closest-component query.
+        newton_iters: Newton iterations of the trilinear solve.
+        newton_tol: accepted residual of the solve, m.
+        max_dist: farthest a component may be from a vertex, m.
+    """
+
+    k_nearest: int = 3
+    blend_width: float = 0.01
+    min_box: float = 0.01
+    end_box_fraction: float = 1.0
+    max_extrapolation: float = 8.0
+    max_centre_offset: float = 0.03
+    skip_joint_parts: bool = True
+    joint_part_margin: int = 1
+    min_semi_axis: float = 1e-4
+    n_around: int = 16
+    newton_iters: int = 30
+    newton_tol: float = 1e-9
+    max_dist: float = 1.0
+
+    def validate(self) -> AnchorParams:
+        """Raise InputError naming the first bad field; return self."""
+        if not (isinstance(self.k_nearest, int) and 1 <= self.k_nearest <= 8):
+            raise InputError(
+                f"anchor parameter k_nearest: expected an integer in 1..8, got {self.k_nearest}"
+            )
+        for name in (
+            "blend_width",
+            "min_box",
+            "end_box_fraction",
+            "max_extrapolation",
+            "max_centre_offset",
+            "newton_tol",
+            "max_dist",
+        ):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise InputError(
+                    f"anchor parameter {name}: expected a positive number, got {value}"
+                )
+        if not (np.isfinite(self.min_semi_axis) and self.min_semi_axis >= 0):
+            raise InputError(
+                f"anchor parameter min_semi_axis: expected >= 0 m, got {self.min_semi_axis}"
+            )
+        if not (isinstance(self.n_around, int) and 3 <= self.n_around <= 256):
+            raise InputError(
+                f"anchor parameter n_around: expected an integer in 3..256, got {self.n_around}"
+            )
+        if not (isinstance(self.newton_iters, int) and 1 <= self.newton_iters <= 1000):
+            raise InputError(
+                "anchor parameter newton_iters: expected an integer in 1..1000, "
+                f"got {self.newton_iters}"
+            )
+        return self
+
+
+@dataclass(frozen=True, eq=False)
+class Anchors:
+    """Anchors of V skin vertices (K slots each) and the skin's E edge springs.
+
+    Attributes:
+        kinds: (V, K) int32 KIND_BONE (0) or KIND_MUSCLE (1); unused slots have weight 0.
+        indices: (V, K) int32 segment index (bone) or muscle part m * (S + 1) + p (muscle).
+        coords: (V, K, 3) float64 rest position in metres (bone) or (u, v, w) (muscle).
+        weights: (V, K) float64, rows sum to 1, sorted by distance.
+        distances: (V, K) float64 vertex-to-component-surface distance at rest, m (0 unused).
+        spring_edges: (E, 2) int32 skin edges (i < j), each once.
+        spring_rest_lengths: (E,) float64 rest lengths, m.
+        adjacency_offsets: (V + 1,) int32 CSR offsets: vertex v's springs are
+            adjacency[o[v]:o[v+1]] with rest lengths adjacency_rest_lengths[o[v]:o[v+1]].
+        adjacency: (2E,) int32 neighbour vertex of each directed spring.
+        adjacency_rest_lengths: (2E,) float64, m.
+        part_mask: (M, S + 1) bool, the muscle parts vertices could be anchored to.
+        n_slices: S.  min_box, end_box_fraction: the rectangle rules used (see module doc).
+        fallbacks: closest muscle components that fell back to a rigid bone anchor.
+    """
+
+    kinds: np.ndarray
+    indices: np.ndarray
+    coords: np.ndarray
+    weights: np.ndarray
+    distances: np.ndarray
+    spring_edges: np.ndarray
+    spring_rest_lengths: np.ndarray
+    adjacency_offsets: np.ndarray
+    adjacency: np.ndarray
+    adjacency_rest_lengths: np.ndarray
+    part_mask: np.ndarray
+    n_slices: int
+    min_box: float
+    end_box_fraction: float
+    fallbacks: int = 0
+    stats: dict = field(default_factory=dict, compare=False)
+
+    @property
+    def n_vertices(self) -> int:
+        return int(self.kinds.shape[0])
+
+    @property
+    def k_nearest(self) -> int:
+        return int(self.kinds.shape[1])
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """All fields but `stats` as arrays keyed "anchor_<field>" (scalars as 0-d arrays)."""
+        return {
+            ARRAY_PREFIX + f.name: np.asarray(getattr(self, f.name))
+            for f in fields(self)
+            if f.name != "stats"
+        }
+
+    @classmethod
+    def from_arrays(cls, arrays) -> Anchors:
+        """Inverse of `to_arrays` (any mapping with those keys, e.g. an opened .npz); extra keys
+        are ignored. InputError naming the missing keys or a shape mismatch."""
+        names = [f.name for f in fields(cls) if f.name != "stats"]
+        missing = [ARRAY_PREFIX + n for n in names if ARRAY_PREFIX + n not in arrays]
+        if missing:
+            raise InputError(f"anchors: missing arrays {missing}")
+        get = {n: np.asarray(arrays[ARRAY_PREFIX + n]) for n in names}
+        scalars = {
+            "n_slices": int(get.pop("n_slices")),
+            "min_box": float(get.pop("min_box")),
+            "end_box_fraction": float(get.pop("end_box_fraction")),
+            "fallbacks": int(get.pop("fallbacks")),
+        }
+        out = cls(**get, **scalars)
+        out.check()
+        return out
+
+    def check(self) -> None:
+        """InputError if the arrays do not fit together."""
+        v, k = self.kinds.shape
+        expect = {
+            "indices": (v, k),
+            "coords": (v, k, 3),
+            "weights": (v, k),
+            "distances": (v, k),
+            "adjacency_offsets": (v + 1,),
+        }
+        for name, shape in expect.items():
+            if getattr(self, name).shape != shape:
+                raise InputError(
+                    f"anchors: {name} has shape {getattr(self, name).shape}, expected {shape}"
+                )
+        e = len(self.spring_edges)
+        if self.spring_edges.shape != (e, 2) or self.spring_rest_lengths.shape != (e,):
+            raise InputError("anchors: spring_edges / spring_rest_lengths shapes disagree")
+        if self.adjacency.shape != (2 * e,) or self.adjacency_rest_lengths.shape != (2 * e,):
+            raise InputError("anchors: adjacency arrays must hold both directions of every edge")
+        if int(self.adjacency_offsets[-1]) != 2 * e:
+            raise InputError("anchors: adjacency_offsets[-1] must equal 2 E")
+        if self.part_mask.ndim != 2 or self.part_mask.shape[1] != self.n_slices + 1:
+            raise InputError(
+                f"anchors: part_mask has shape {self.part_mask.shape}, expected (M, S + 1)"
+            )
+
+
+# --- rectangles and the trilinear map --------------------------------------------------------
+
+
+def box_scales(slice_axes: np.ndarray, min_box: float) -> np.ndarray:
+    """(M, S, 2) factors >= 1 that stretch each ellipse axis vector to at least min_box (m);
+    1 for zero axes."""
+    length = np.linalg.norm(np.asarray(slice_axes, dtype=np.float64), axis=-1)
+    with np.errstate(divide="ignore"):
+        return np.where(length > 0.0, np.maximum(1.0, min_box / np.maximum(length, 1e-300)), 1.0)
+
+
+def anchor_rectangles(
+    slice_centres: np.ndarray,
+    slice_axes: np.ndarray,
+    origins: np.ndarray,
+    insertions: np.ndarray,
+    min_box: float,
+    end_box_fraction: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The S + 2 rectangles of every muscle (module doc): centres, half-axes a and b, each
+    (M, S + 2, 3) metres, from slice centres (M, S, 3), slice axes (M, S, 2, 3) and the
+    origin / insertion sites (M, 3)."""
+    c = np.asarray(slice_centres, dtype=np.float64)
+    ax = np.asarray(slice_axes, dtype=np.float64)
+    box = ax * box_scales(ax, min_box)[..., None]
+    centres = np.concatenate([origins[:, None], c, insertions[:, None]], axis=1)
+    ends_a = end_box_fraction * box[:, [0, -1], 0]
+    ends_b = end_box_fraction * box[:, [0, -1], 1]
+    a = np.concatenate([ends_a[:, :1], box[:, :, 0], ends_a[:, 1:]], axis=1)
+    b = np.concatenate([ends_b[:, :1], box[:, :, 1], ends_b[:, 1:]], axis=1)
+    return centres, a, b
+
+
+def trilinear_eval(coords, c0, a0, b0, c1, a1, b1) -> np.ndarray:
+    """x(u, v, w) = (1-w)(c0 + u a0 + v b0) + w (c1 + u a1 + v b1); all (N, 3)."""
+    u, v, w = coords[:, 0:1], coords[:, 1:2], coords[:, 2:3]
+    return (1.0 - w) * (c0 + u * a0 + v * b0) + w * (c1 + u * a1 + v * b1)
+
+
+def solve_trilinear(
+    points: np.ndarray, c0, a0, b0, c1, a1, b1, iters: int = 30, tol: float = 1e-9
+) -> tuple[np.ndarray, np.ndarray]:
+    """Parametric trilinear coordinates (u, v, w) of points (N, 3) in N hexahedra (rectangle
+    arrays (N, 3) each, see `trilinear_eval`), by Newton iterations from the projection onto
+    the centre line; extrapolates outside the box.
+
+    Returns coords (N, 3) and ok (N,) bool: residual below tol (m) and the Jacobian's
+    determinant of the same sign as at the box centre (the map is not folded there)."""
+    x = np.asarray(points, dtype=np.float64)
+    axis = c1 - c0
+    w = np.einsum("ij,ij->i", x - c0, axis) / np.maximum(np.einsum("ij,ij->i", axis, axis), 1e-30)
+    w = np.clip(w, -2.0, 3.0)
+    coords = np.zeros((len(x), 3))
+    coords[:, 2] = w
+
+    def jacobian(cd):
+        u, v, ww = cd[:, 0:1], cd[:, 1:2], cd[:, 2:3]
+        ju = (1.0 - ww) * a0 + ww * a1
+        jv = (1.0 - ww) * b0 + ww * b1
+        jw = c1 - c0 + u * (a1 - a0) + v * (b1 - b0)
+        return np.stack([ju, jv, jw], axis=2)
+
+    for _ in range(iters):
+        r = x - trilinear_eval(coords, c0, a0, b0, c1, a1, b1)
+        jac = jacobian(coords)
+        det = np.linalg.det(jac)
+        good = np.abs(det) > 1e-30
+        step = np.zeros_like(coords)
+        if np.any(good):
+            step[good] = np.linalg.solve(jac[good], r[good][:, :, None])[:, :, 0]
+        # Damp huge steps (far extrapolation from a poor start) so Newton cannot jump branches.
+        size = np.linalg.norm(step, axis=1, keepdims=True)
+        coords = coords + step * np.minimum(1.0, 4.0 / np.maximum(size, 1e-300))
+    resid = np.linalg.norm(x - trilinear_eval(coords, c0, a0, b0, c1, a1, b1), axis=1)
+    centre = np.tile([0.0, 0.0, 0.5], (len(x), 1))
+    same_side = np.linalg.det(jacobian(coords)) * np.linalg.det(jacobian(centre)) > 0.0
+    return coords, (resid <= tol) & same_side & np.all(np.isfinite(coords), axis=1)
+
+
+def evaluate_anchors(
+    anchors: Anchors,
+    rect_centres: np.ndarray,
+    rect_axes0: np.ndarray,
+    rect_axes1: np.ndarray,
+    seg_rot: np.ndarray | None = None,
+    seg_trans: np.ndarray | None = None,
+) -> np.ndarray:
+    """NumPy float64 reference of `sim.deform_kernels.anchor_skin`: anchored positions (V, 3)
+    from rectangles (M, S + 2, 3) each and segment transforms (J, 3, 3), (J, 3) (identity when
+    omitted)."""
+    s = anchors.n_slices
+    kinds, idx = anchors.kinds.ravel(), anchors.indices.ravel()
+    coords = anchors.coords.reshape(-1, 3)
+    w = anchors.weights.ravel()
+    out = np.zeros_like(coords)
+    bone = (kinds == KIND_BONE) & (w > 0)
+    if seg_rot is None:
+        out[bone] = coords[bone]
+    else:
+        j = idx[bone]
+        out[bone] = np.einsum("nab,nb->na", seg_rot[j], coords[bone]) + seg_trans[j]
+    mus = (kinds == KIND_MUSCLE) & (w > 0)
+    m = idx[mus] // (s + 1)
+    q = idx[mus] + m  # rectangle index m (S + 2) + p
+    rc = rect_centres.reshape(-1, 3)
+    ra = rect_axes0.reshape(-1, 3)
+    rb = rect_axes1.reshape(-1, 3)
+    out[mus] = trilinear_eval(coords[mus], rc[q], ra[q], rb[q], rc[q + 1], ra[q + 1], rb[q + 1])
+    out = (out * w[:, None]).reshape(anchors.n_vertices, -1, 3).sum(axis=1)
+    return out / anchors.weights.sum(axis=1, keepdims=True)
+
+
+# --- springs ---------------------------------------------------------------------------------
+
+
+def skin_springs(vertices: np.ndarray, faces: np.ndarray):
+    """Edge springs of a triangle mesh: edges (E, 2) int32 (i < j, sorted), rest lengths (E,),
+    CSR offsets (V + 1,) int32, neighbours (2E,) int32 and their rest lengths (2E,)."""
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    pairs = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    pairs = np.sort(pairs, axis=1)
+    edges = np.unique(pairs, axis=0)
+    rest = np.linalg.norm(v[edges[:, 1]] - v[edges[:, 0]], axis=1)
+    src = np.concatenate([edges[:, 0], edges[:, 1]])
+    dst = np.concatenate([edges[:, 1], edges[:, 0]])
+    lengths = np.concatenate([rest, rest])
+    order = np.lexsort((dst, src))
+    counts = np.bincount(src, minlength=len(v))
+    offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
+    return (
+        edges.astype(np.int32),
+        rest,
+        offsets,
+        dst[order].astype(np.int32),
+        lengths[order],
+    )
+
+
+# --- component surfaces -------------------------------------------------------------------------
+
+
+def _ring_template(n_slices: int, n_around: int) -> tuple[np.ndarray, np.ndarray]:
+    """Faces of one muscle surface (vertices: origin, S rings of n, insertion) and each face's
+    part (0 .. S)."""
+    s, n = n_slices, n_around
+    j = np.arange(n)
+    jn = (j + 1) % n
+    last = 1 + s * n
+    start = np.column_stack([np.zeros(n, int), 1 + jn, 1 + j])
+    end = np.column_stack([np.full(n, last), 1 + (s - 1) * n + j, 1 + (s - 1) * n + jn])
+    k = np.arange(s - 1)[:, None]
+    a, b = 1 + k * n + j, 1 + k * n + jn
+    c, d = a + n, b + n
+    side = np.concatenate([np.stack([a, b, c], -1), np.stack([b, d, c], -1)], axis=1)
+    faces = np.concatenate([start, side.reshape(-1, 3), end])
+    parts = np.concatenate(
+        [np.zeros(n, int), np.repeat(np.arange(1, s), 2 * n), np.full(n, s)]
+    ).astype(np.int32)
+    return faces.astype(np.int32), parts
+
+
+def muscle_surfaces(
+    slice_centres: np.ndarray,
+    slice_axes: np.ndarray,
+    origins: np.ndarray,
+    insertions: np.ndarray,
+    n_around: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Surfaces of M muscles: vertices (M, S n + 2, 3), faces (2 S n, 3) (local indices, the
+    same for every muscle) and each face's part (2 S n,) in 0..S."""
+    c = np.asarray(slice_centres, dtype=np.float64)
+    ax = np.asarray(slice_axes, dtype=np.float64)
+    m, s = c.shape[:2]
+    th = 2.0 * np.pi * np.arange(n_around) / n_around
+    rings = (
+        c[:, :, None]
+        + np.cos(th)[None, None, :, None] * ax[:, :, None, 0]
+        + np.sin(th)[None, None, :, None] * ax[:, :, None, 1]
+    ).reshape(m, s * n_around, 3)
+    verts = np.concatenate([origins[:, None], rings, insertions[:, None]], axis=1)
+    faces, parts = _ring_template(s, n_around)
+    return verts, faces, parts
+
+
+def path_joints(parents: np.ndarray, a: int, b: int) -> list[int]:
+    """Joints (named by their child segment) crossed from segment a to segment b in the tree."""
+    up_a, up_b = [int(a)], [int(b)]
+    while parents[up_a[-1]] >= 0:
+        up_a.append(int(parents[up_a[-1]]))
+    while parents[up_b[-1]] >= 0:
+        up_b.append(int(parents[up_b[-1]]))
+    common = next(x for x in up_a if x in up_b)
+    return up_a[: up_a.index(common)] + up_b[: up_b.index(common)][::-1]
+
+
+def joint_parts(
+    sites: np.ndarray,
+    site_segments: np.ndarray,
+    site_offsets: np.ndarray,
+    slice_fractions: np.ndarray,
+    parents: np.ndarray,
+    heads: np.ndarray,
+    margin: int = 0,
+) -> np.ndarray:
+    """(M, S + 1) bool: muscle parts that span a joint, and `margin` parts either side.
+
+    For each site span whose two sites lie on different segments, every joint on the tree path
+    between them is projected onto the span; its arc-length fraction along the site polyline
+    falls into one part (part p covers slice fractions [f_{p-1}, f_p], f_{-1} = 0, f_S = 1),
+    which is marked."""
+    m_count, s_count = slice_fractions.shape
+    out = np.zeros((m_count, s_count + 1), dtype=bool)
+    for m in range(m_count):  # 416 muscles, rest time
+        pts = sites[site_offsets[m] : site_offsets[m + 1]]
+        segs = site_segments[site_offsets[m] : site_offsets[m + 1]]
+        lengths = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+        total = lengths.sum()
+        if total <= 0:
+            continue
+        cum = np.concatenate([[0.0], np.cumsum(lengths)])
+        for i in np.flatnonzero(segs[:-1] != segs[1:]):
+            d = pts[i + 1] - pts[i]
+            dd = float(d @ d)
+            if dd <= 1e-12:
+                continue
+            for j in path_joints(parents, int(segs[i]), int(segs[i + 1])):
+                tau = np.clip(float((heads[j] - pts[i]) @ d) / dd, 0.0, 1.0)
+                f = (cum[i] + tau * lengths[i]) / total
+                k = int(np.searchsorted(slice_fractions[m], f))
+                out[m, max(0, k - margin) : k + margin + 1] = True
+    return out
+
+
+def centre_offsets(
+    slice_centres: np.ndarray, sites: np.ndarray, site_offsets: np.ndarray
+) -> np.ndarray:
+    """(M, S) distance (m) of every slice centre from its muscle's site polyline."""
+    centres = np.asarray(slice_centres, dtype=np.float64)
+    out = np.empty(centres.shape[:2])
+    for m in range(len(centres)):  # 416 muscles, rest time
+        pts = sites[site_offsets[m] : site_offsets[m + 1]]
+        a, d = pts[:-1], np.diff(pts, axis=0)
+        rel = centres[m][:, None, :] - a[None]
+        t = np.clip(np.einsum("sni,ni->sn", rel, d) / np.maximum(np.sum(d * d, 1), 1e-24), 0, 1)
+        out[m] = np.linalg.norm(rel - t[..., None] * d[None], axis=2).min(axis=1)
+    return out
+
+
+def _smoothstep(x: np.ndarray) -> np.ndarray:
+    x = np.clip(x, 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+def _model_arrays(model):
+    """Validated arrays of a FittedModel-like object."""
+    v = np.asarray(model.skin_vertices, dtype=np.float64)
+    f = np.asarray(model.skin_faces)
+    centres = np.asarray(model.slice_centres, dtype=np.float64)
+    axes = np.asarray(model.slice_axes, dtype=np.float64)
+    if v.ndim != 2 or v.shape[1] != 3 or len(v) == 0:
+        raise InputError(f"skin_vertices: expected (V, 3), got {v.shape}")
+    if f.ndim != 2 or f.shape[1] != 3 or f.min() < 0 or f.max() >= len(v):
+        raise InputError("skin_faces: expected (F, 3) indices into skin_vertices")
+    if centres.ndim != 3 or centres.shape[2] != 3 or axes.shape != centres.shape[:2] + (2, 3):
+        raise InputError(
+            f"slice_centres {centres.shape} / slice_axes {axes.shape}: expected (M, S, 3) and "
+            "(M, S, 2, 3)"
+        )
+    offsets = np.asarray(model.site_offsets, dtype=np.int64)
+    if offsets.shape != (len(centres) + 1,) or np.any(np.diff(offsets) < 2):
+        raise InputError("site_offsets: expected (M + 1,) offsets, at least 2 sites per muscle")
+    sites = np.asarray(model.sites, dtype=np.float64)
+    return v, f, centres, axes, sites[offsets[:-1]], sites[offsets[1:] - 1]
+
+
+def compute_anchors(model, params: AnchorParams | None = None, device: str = "cpu") -> Anchors:
+    """Anchor every skin vertex of a `FittedModel` (module doc) and build its springs.
+
+    Args:
+        model: a `fitting.fitted_model.FittedModel` (skin, bones with segments, sites, slices).
+        params: AnchorParams (defaults if None).
+        device: Warp device of the mesh queries.
+    """
+    import warp as wp
+
+    from sim.deform_kernels import closest_on_mesh, nearest_meshes
+
+    p = (params or AnchorParams()).validate()
+    t_start = time.perf_counter()
+    verts, faces, centres, axes, origins, insertions = _model_arrays(model)
+    n_vert, (m_count, s_count) = len(verts), centres.shape[:2]
+    k = p.k_nearest
+    semi = np.linalg.norm(axes, axis=-1)
+    eligible = np.all(semi >= max(p.min_semi_axis, 1e-12), axis=(1, 2))
+    if not np.any(eligible):
+        raise InputError("anchoring: no muscle has slices thicker than min_semi_axis")
+    skip = np.zeros((m_count, s_count + 1), dtype=bool)
+    if p.skip_joint_parts:
+        skip = joint_parts(
+            np.asarray(model.sites, dtype=np.float64),
+            np.asarray(model.site_segments),
+            np.asarray(model.site_offsets),
+            np.asarray(model.slice_fractions, dtype=np.float64),
+            np.asarray(model.joint_parents),
+            np.asarray(model.joint_heads, dtype=np.float64),
+            p.joint_part_margin,
+        )
+    sites_all = np.asarray(model.sites, dtype=np.float64)
+    offsets_all = np.asarray(model.site_offsets)
+    off_line = centre_offsets(centres, sites_all, offsets_all).max(axis=1) > p.max_centre_offset
+    eligible &= ~np.all(skip, axis=1) & ~off_line
+    mus_ids = np.flatnonzero(eligible).astype(np.int32)
+    surf_v, surf_f, surf_part = muscle_surfaces(
+        centres[mus_ids], axes[mus_ids], origins[mus_ids], insertions[mus_ids], p.n_around
+    )
+    # Per muscle: the faces of the parts it may be anchored to, and their parts.
+    muscle_faces = [surf_f[~skip[m][surf_part]] for m in mus_ids]
+    muscle_face_parts = [surf_part[~skip[m][surf_part]] for m in mus_ids]
+
+    bone_v = np.asarray(model.bone_vertices, dtype=np.float64)
+    bone_f = np.asarray(model.bone_faces, dtype=np.int64)
+    face_off = np.asarray(model.bone_face_offsets, dtype=np.int64)
+    face_segment = np.repeat(np.asarray(model.bone_segments, np.int32), np.diff(face_off))
+    segments = np.unique(face_segment)
+
+    pts = wp.array(verts.astype(np.float32), dtype=wp.vec3, device=device)
+    keep = []  # meshes must stay alive while their ids are in use
+
+    def make_mesh(vertices, tri):
+        mesh = wp.Mesh(
+            points=wp.array(np.asarray(vertices, np.float32), dtype=wp.vec3, device=device),
+            indices=wp.array(np.asarray(tri, np.int32).ravel(), dtype=wp.int32, device=device),
+        )
+        keep.append(mesh)
+        return mesh
+
+    def closest(mesh):
+        dist = wp.empty(n_vert, dtype=float, device=device)
+        face = wp.empty(n_vert, dtype=wp.int32, device=device)
+        wp.launch(
+            closest_on_mesh,
+            dim=n_vert,
+            inputs=[mesh.id, pts, float(p.max_dist)],
+            outputs=[dist, face],
+            device=device,
+        )
+        return dist.numpy().astype(np.float64), face.numpy()
+
+    # Nearest bone of every vertex (also the fallback for failed muscle solves).
+    bone_dist, bone_face = closest(make_mesh(bone_v, bone_f))
+    if np.any(bone_face < 0):
+        raise InputError(f"anchoring: skin vertices farther than {p.max_dist} m from every bone")
+    fallback_segment = face_segment[bone_face]
+    t_query = time.perf_counter()
+
+    # Components: each eligible muscle (its own surface), then each segment's bones.
+    all_tri = np.concatenate([f + surf_v.shape[1] * i for i, f in enumerate(muscle_faces)])
+    mus_dist, _ = closest(make_mesh(surf_v.reshape(-1, 3), all_tri))
+    d0 = np.minimum(mus_dist, bone_dist)
+    meshes = [make_mesh(surf_v[i], f).id for i, f in enumerate(muscle_faces)]
+    for seg in segments:
+        sel = np.flatnonzero(face_segment == seg)
+        used, local = np.unique(bone_f[sel], return_inverse=True)
+        meshes.append(make_mesh(bone_v[used], local.reshape(-1, 3)).id)
+    bound = d0 + (p.blend_width if k > 1 else 0.0) + 1e-4
+    dist = wp.empty(n_vert * k, dtype=float, device=device)
+    comp = wp.empty(n_vert * k, dtype=wp.int32, device=device)
+    face = wp.empty(n_vert * k, dtype=wp.int32, device=device)
+    wp.launch(
+        nearest_meshes,
+        dim=n_vert,
+        inputs=[
+            wp.array(np.array(meshes, dtype=np.uint64), dtype=wp.uint64, device=device),
+            pts,
+            wp.array(bound.astype(np.float32), dtype=float, device=device),
+            k,
+        ],
+        outputs=[dist, comp, face],
+        device=device,
+    )
+    dist = dist.numpy().astype(np.float64).reshape(n_vert, k)
+    comp = comp.numpy().reshape(n_vert, k)
+    face = face.numpy().reshape(n_vert, k)
+    keep.clear()
+    t_near = time.perf_counter()
+    if np.any(comp[:, 0] < 0):
+        raise InputError("anchoring: a skin vertex found no component (max_dist too small?)")
+
+    # Weights from the distance gaps; slots with no candidate get weight 0.
+    gap = (dist - dist[:, :1]) / p.blend_width
+    weights = np.where(comp >= 0, _smoothstep(1.0 - gap), 0.0)
+    weights[:, 0] = 1.0
+    n_mus = len(mus_ids)
+    is_mus = (comp >= 0) & (comp < n_mus)
+    is_bone = comp >= n_mus
+    kinds = np.where(is_mus, KIND_MUSCLE, KIND_BONE).astype(np.int32)
+    indices = np.zeros((n_vert, k), dtype=np.int32)
+    coords = np.zeros((n_vert, k, 3))
+    indices[is_bone] = segments[comp[is_bone] - n_mus]
+    coords[is_bone] = np.broadcast_to(verts[:, None], (n_vert, k, 3))[is_bone]
+
+    # Trilinear coordinates of the muscle candidates.
+    rc, ra, rb = anchor_rectangles(
+        centres, axes, origins, insertions, p.min_box, p.end_box_fraction
+    )
+    vi, si = np.nonzero(is_mus)
+    muscle = mus_ids[comp[vi, si]]
+    part_offsets = np.concatenate([[0], np.cumsum([len(fp) for fp in muscle_face_parts])])
+    all_parts = np.concatenate(muscle_face_parts).astype(np.int64)
+    part = all_parts[part_offsets[comp[vi, si]] + face[vi, si]]
+    uvw, ok = solve_trilinear(
+        verts[vi],
+        rc[muscle, part],
+        ra[muscle, part],
+        rb[muscle, part],
+        rc[muscle, part + 1],
+        ra[muscle, part + 1],
+        rb[muscle, part + 1],
+        p.newton_iters,
+        p.newton_tol,
+    )
+    lim = p.max_extrapolation
+    ok &= (np.abs(uvw[:, :2]).max(axis=1) <= lim) & (uvw[:, 2] >= -lim / 4)
+    ok &= uvw[:, 2] <= 1.0 + lim / 4
+    indices[vi, si] = muscle * (s_count + 1) + part
+    coords[vi, si] = uvw
+    # A failed primary becomes rigid on the nearest bone's segment; a failed secondary drops out.
+    primary = ~ok & (si == 0)
+    bad_v, bad_s = vi[~ok], si[~ok]
+    kinds[bad_v, bad_s] = KIND_BONE
+    indices[bad_v, bad_s] = fallback_segment[bad_v]
+    coords[bad_v, bad_s] = verts[bad_v]
+    weights[bad_v[bad_s > 0], bad_s[bad_s > 0]] = 0.0
+    weights = weights / weights.sum(axis=1, keepdims=True)
+    distances = np.where(comp >= 0, dist, 0.0)
+
+    edges, rest, offsets, nbrs, nbr_rest = skin_springs(verts, faces)
+    t_end = time.perf_counter()
+    used = weights > 0
+    stats = {
+        "vertices": n_vert,
+        "k_nearest": k,
+        "muscles_used": int(n_mus),
+        "muscles_excluded": int(m_count - n_mus),
+        "joint_parts_skipped": int(skip.sum()),
+        "muscles_off_their_line": int(off_line.sum()),
+        "primary_muscle_fraction": float(np.mean(kinds[:, 0] == KIND_MUSCLE)),
+        "blended_vertex_fraction": float(np.mean(used.sum(axis=1) > 1)),
+        "fallbacks": int(primary.sum()),
+        "dropped_secondary": int((~ok & (si > 0)).sum()),
+        "mean_distance_m": float(dist[:, 0].mean()),
+        "seconds": {
+            "bone_query": round(t_query - t_start, 4),
+            "components": round(t_near - t_query, 4),
+            "solve_and_springs": round(t_end - t_near, 4),
+        },
+    }
+    return Anchors(
+        kinds=kinds,
+        indices=indices,
+        coords=coords,
+        weights=weights,
+        distances=distances,
+        spring_edges=edges,
+        spring_rest_lengths=rest,
+        adjacency_offsets=offsets,
+        adjacency=nbrs,
+        adjacency_rest_lengths=nbr_rest,
+        part_mask=eligible[:, None] & ~skip,
+        n_slices=int(s_count),
+        min_box=float(p.min_box),
+        end_box_fraction=float(p.end_box_fraction),
+        fallbacks=int(primary.sum()),
+        stats=stats,
+    )

@@ -1,0 +1,845 @@
+"""Per-frame deformation of a fitted model: `SimParams`, `Deformer`, `DeformState`.
+
+The three kinds of objects stay apart (DESIGN.md): the static `FittedModel` and its `Anchors`
+(uploaded once when the `Deformer` is made), the parameters (`SimParams`) and the per-frame
+state (`DeformState`, plus the previous skin positions the Deformer keeps for inertia).
+
+Input of a frame: every segment's rigid motion from its rest pose, p_world = R_j p_rest + t_j
+(rotations (J, 3, 3), translations (J, 3), metres). A frame runs the kernels of
+`sim.deform_kernels` in order:
+
+1. action lines: sites move with their segments, with virtual wrap sites where a line crosses
+   a joint (`wrap_sites`); slice frames by parallel transport, with a share of the insertion's
+   twist spread along the line;
+2. bulging: slice areas scaled by a belly profile so that each muscle keeps its rest volume
+   (times `bulge_gain`);
+3. anchoring: every skin vertex from its hexahedra and segments (`fitting.anchoring`); the
+   segments in `TWIST_CHILDREN` spread their child's twist along their length, as the forearm
+   turns with the hand;
+4. `iterations` Jacobi relaxations of the edge and anchor springs (plus inertia if asked);
+5. volume restoration around the joints (`joint_regions`), beyond the paper: rigid pieces
+   hinged at a joint centre lose volume inside the bend, so each joint region's deficit is
+   given back as a smooth offset along the skin normals.
+
+Measured on `john` at 120 degrees of flexion (material volume within 10 cm of the joint, as in
+tests/test_deformer.py; usd-core LBS 0.84 elbow, 0.79 knee): anchoring to joint-spanning muscle
+parts as well gives 0.80 / 0.79; skipping them (`fitting.anchoring`) 0.86 / 0.93; with the
+volume restoration (default) 0.94 / 1.02. A 90 degree wrist twist keeps 0.71 of the wrist
+cross-section without the twist spreading, 0.99 with it (LBS 0.52). The wrap sites change these
+figures by less than 1 % (those parts are skipped); they keep the muscles themselves from
+cutting through bent joints (the long triceps lengthens 9.4 % instead of 7.5 % here).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from scenes.errors import InputError
+
+BELLY_PROFILES = ("sine", "uniform")
+#: Newton steps of the volume-keeping bulge factor (`sim.deform_kernels.bulge_factors`).
+BULGE_NEWTON_STEPS = 4
+
+#: Segment -> the child whose twist about the segment's axis it spreads along its length (the
+#: forearm turns with the hand as the radius does in pronation; knee, hip and shoulder likewise).
+TWIST_CHILDREN: dict[str, str] = {
+    f"{side}{seg}": f"{side}{child}"
+    for side in ("Left", "Right")
+    for seg, child in (("Arm", "ForeArm"), ("ForeArm", "Hand"), ("UpLeg", "Leg"), ("Leg", "Foot"))
+}
+
+
+@dataclass(frozen=True)
+class SimParams:
+    """What a researcher may vary per frame (SI units; stiffnesses are relative weights).
+
+    Attributes:
+        edge_stiffness: weight of each skin edge spring in the Jacobi update (>= 0).
+        anchor_stiffness: weight of the anchor spring pulling a vertex to its anchored point
+            (> 0).
+        iterations: Jacobi relaxation iterations per frame (>= 0; 0: the anchored skin).
+        bulge_gain: share of the volume-keeping area change applied to the slices (0: slices
+            keep their rest areas, 1: each muscle's lofted volume stays its rest volume).
+        damping: fraction of the previous frame's velocity lost per frame, in [0, 1].
+        inertia: weight of the inertial prediction previous + (1 - damping) (previous - before)
+            (>= 0; 0: no secondary motion, the result depends on this frame only).
+        twist_share: share in [0, 1] of the insertion segment's twist spread along each action
+            line (0: pure parallel transport from the origin).
+        bone_twist_share: share in [0, 1] of a `TWIST_CHILDREN` child's twist (about the
+            segment's rest axis) that its parent segment's points take, growing linearly from
+            the segment's head (0) to its tail (1); 0: bone anchors and sites purely rigid.
+        belly_profile: how the area change is distributed along a muscle ("sine" or
+            "uniform").
+        curve_samples: samples per site span of the action-line spline (>= 1).
+        wrap_distance: a joint whose centre lies within this distance (m) of an action-line
+            span crossing it gets a virtual wrap site (`wrap_sites`); 0: none.
+        volume_restore: share in [0, 1] of each joint region's skin volume deficit given back
+            by a smooth normal offset after the relaxation (`joint_regions`); 0: off.
+        volume_radius: radius (m) of the joint regions.
+        min_area_scale: smallest slice area scale a stretched muscle may reach, in (0, 1].
+    """
+
+    edge_stiffness: float = 0.3
+    anchor_stiffness: float = 1.0
+    iterations: int = 10
+    bulge_gain: float = 1.0
+    damping: float = 0.1
+    inertia: float = 0.0
+    twist_share: float = 1.0
+    bone_twist_share: float = 1.0
+    belly_profile: str = "sine"
+    curve_samples: int = 4
+    wrap_distance: float = 0.1
+    volume_restore: float = 1.0
+    volume_radius: float = 0.12
+    min_area_scale: float = 0.1
+
+    def validate(self) -> SimParams:
+        """Raise InputError naming the first bad field; return self."""
+
+        def number(name: str, lo: float, lo_open: bool, hi: float | None = None) -> None:
+            value = getattr(self, name)
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+            ok = ok and np.isfinite(value) and (value > lo if lo_open else value >= lo)
+            ok = ok and (hi is None or value <= hi)
+            if not ok:
+                rng = f"{'>' if lo_open else '>='} {lo}" + (f" and <= {hi}" if hi else "")
+                raise InputError(f"sim parameter {name}: expected a number {rng}, got {value!r}")
+
+        number("edge_stiffness", 0.0, False)
+        number("anchor_stiffness", 0.0, True)
+        if not (isinstance(self.iterations, int) and 0 <= self.iterations <= 10000):
+            raise InputError(
+                "sim parameter iterations: expected an integer in 0..10000, "
+                f"got {self.iterations!r}"
+            )
+        number("bulge_gain", 0.0, False)
+        number("damping", 0.0, False, 1.0)
+        number("inertia", 0.0, False)
+        number("twist_share", 0.0, False, 1.0)
+        number("bone_twist_share", 0.0, False, 1.0)
+        if self.belly_profile not in BELLY_PROFILES:
+            raise InputError(
+                f"sim parameter belly_profile: expected one of {', '.join(BELLY_PROFILES)}, "
+                f"got {self.belly_profile!r}"
+            )
+        if not (isinstance(self.curve_samples, int) and 1 <= self.curve_samples <= 64):
+            raise InputError(
+                "sim parameter curve_samples: expected an integer in 1..64, "
+                f"got {self.curve_samples!r}"
+            )
+        number("wrap_distance", 0.0, False)
+        number("volume_restore", 0.0, False, 1.0)
+        number("volume_radius", 0.0, True)
+        number("min_area_scale", 0.0, True, 1.0)
+        return self
+
+
+@dataclass(frozen=True, eq=False)
+class DeformState:
+    """One deformed frame (float32 arrays, metres; copies, not views of device memory).
+
+    Attributes:
+        skin_points: (V, 3) deformed skin.
+        anchored_points: (V, 3) the anchored skin before relaxation.
+        slice_centres: (M, S, 3); slice_axes: (M, S, 2, 3) ellipse axis vectors (bulged).
+        area_scales: (M, S) slice area / rest area.
+        sites: (P, 3) moved action-line sites (the model's, without the virtual wrap sites).
+        muscle_lengths: (M,) sampled action-line lengths.
+        segment_rotations: (J, 3, 3), segment_translations: (J, 3) the input motion (float64).
+    """
+
+    skin_points: np.ndarray
+    anchored_points: np.ndarray
+    slice_centres: np.ndarray
+    slice_axes: np.ndarray
+    area_scales: np.ndarray
+    sites: np.ndarray
+    muscle_lengths: np.ndarray
+    segment_rotations: np.ndarray
+    segment_translations: np.ndarray
+
+    def bone_transforms(self, bone_segments: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per bone b (segment bone_segments[b]): rotation (B, 3, 3) and translation (B, 3)
+        taking its rest vertices to this frame."""
+        seg = np.asarray(bone_segments, dtype=np.intp)
+        return self.segment_rotations[seg], self.segment_translations[seg]
+
+
+def forward_kinematics(
+    parents: np.ndarray,
+    heads: np.ndarray,
+    rotations: np.ndarray,
+    root_translation: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Segment motions (R (J, 3, 3), t (J, 3)) of a pose given by joint rotations.
+
+    Args:
+        parents: (J,) parent indices (parents first, -1 for the root).
+        heads: (J, 3) rest joint centres, metres.
+        rotations: (J, 3, 3) each joint's rotation about its own head, in rest world axes,
+            relative to its parent (identity: the rest pose).
+        root_translation: (3,) added to the root's motion (metres), default 0.
+
+    Returns:
+        R, t such that a rest point p of segment j moves to R[j] p + t[j].
+    """
+    parents = np.asarray(parents)
+    heads = np.asarray(heads, dtype=np.float64)
+    rot = np.asarray(rotations, dtype=np.float64)
+    out_r = np.empty_like(rot)
+    out_t = np.empty_like(heads)
+    shift = np.zeros(3) if root_translation is None else np.asarray(root_translation, float)
+    for j, p in enumerate(parents):  # J = 31 joints
+        if p < 0:
+            out_r[j] = rot[j]
+            head = heads[j] + shift
+        else:
+            out_r[j] = out_r[p] @ rot[j]
+            head = out_r[p] @ heads[j] + out_t[p]
+        out_t[j] = head - out_r[j] @ heads[j]
+    return out_r, out_t
+
+
+def axis_angle_matrix(axis: np.ndarray, angle: float) -> np.ndarray:
+    """(3, 3) rotation by `angle` radians about `axis` (any length > 0), right-handed."""
+    a = np.asarray(axis, dtype=np.float64)
+    a = a / np.linalg.norm(a)
+    k = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+    return np.eye(3) + np.sin(angle) * k + (1.0 - np.cos(angle)) * (k @ k)
+
+
+def wrap_sites(
+    sites: np.ndarray,
+    site_segments: np.ndarray,
+    site_offsets: np.ndarray,
+    parents: np.ndarray,
+    heads: np.ndarray,
+    max_distance: float,
+) -> tuple[np.ndarray, ...]:
+    """Action lines with a virtual wrap site wherever a site span crosses a joint.
+
+    The generic model's wrapping surfaces are not part of the fitted action lines, so a muscle
+    crossing a joint would cut through it when the joint bends (a quadriceps line through the
+    flexed knee drags the front of the thigh inwards). For every span between two sites on
+    different segments and every joint on the tree path between them whose centre h lies within
+    `max_distance` (m) of the span, with its projection strictly inside the span, a wrap site
+    is inserted at the point of the span nearest to h. Each frame it is the point of the chord
+    between the span's two (moved) sites nearest to the moved joint centre, pushed out to its
+    rest distance r from the centre when the chord comes closer (`action_lines`): an extensor
+    wraps over the joint like a tendon over a pulley, a flexor bowstrings freely. Continuous,
+    and exactly the straight span at rest.
+
+    Returns sites (P', 3), segments (P',) (the joint's segment for a wrap site), offsets (M + 1,),
+    wrap_from / wrap_to (P',) int32 rows of the span's sites (-1 for ordinary sites),
+    wrap_radius (P',) float64 (0 for ordinary sites), and each original site's row (P,).
+    """
+    from fitting.anchoring import path_joints
+
+    new_sites, new_segs, wrap_from, wrap_to, radius = [], [], [], [], []
+    new_off, rows = [0], []
+    for m in range(len(site_offsets) - 1):  # 416 muscles, at rest only
+        pts = sites[site_offsets[m] : site_offsets[m + 1]]
+        segs = site_segments[site_offsets[m] : site_offsets[m + 1]]
+        for i in range(len(pts)):
+            start = len(new_sites)
+            rows.append(start)
+            new_sites.append(pts[i])
+            new_segs.append(int(segs[i]))
+            wrap_from.append(-1)
+            wrap_to.append(-1)
+            radius.append(0.0)
+            if i + 1 == len(pts) or segs[i] == segs[i + 1] or max_distance <= 0.0:
+                continue
+            d = pts[i + 1] - pts[i]
+            dd = float(d @ d)
+            if dd <= 1e-12:
+                continue
+            found: list[tuple[float, int, float]] = []
+            for j in path_joints(parents, int(segs[i]), int(segs[i + 1])):
+                tau = float((heads[j] - pts[i]) @ d) / dd
+                r = float(np.linalg.norm(pts[i] + tau * d - heads[j]))
+                repeated = any(np.linalg.norm(heads[j] - heads[k]) < 1e-3 for _, k, _ in found)
+                if 0.05 < tau < 0.95 and r <= max_distance and not repeated:
+                    found.append((tau, j, r))
+            end = start + 1 + len(found)  # row the span's second site will get
+            for tau, j, r in sorted(found):
+                new_sites.append(pts[i] + tau * d)
+                new_segs.append(j)
+                wrap_from.append(start)
+                wrap_to.append(end)
+                radius.append(r)
+        new_off.append(len(new_sites))
+    return (
+        np.array(new_sites, dtype=np.float64).reshape(-1, 3),
+        np.array(new_segs, dtype=np.int32),
+        np.array(new_off, dtype=np.int64),
+        np.array(wrap_from, dtype=np.int32),
+        np.array(wrap_to, dtype=np.int32),
+        np.array(radius, dtype=np.float64),
+        np.array(rows, dtype=np.intp),
+    )
+
+
+def csr(rows: np.ndarray, cols: np.ndarray, values: np.ndarray, n_rows: int):
+    """CSR of (row, col, value) triples sorted by row then col: offsets (n_rows + 1,) int32,
+    cols int32, values float32."""
+    order = np.lexsort((cols, rows))
+    offsets = np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=n_rows))])
+    return (
+        offsets.astype(np.int32),
+        cols[order].astype(np.int32),
+        values[order].astype(np.float32),
+    )
+
+
+def joint_regions(vertices: np.ndarray, faces: np.ndarray, heads: np.ndarray, radius: float):
+    """The skin around each joint, for the volume restoration.
+
+    Vertex weight w_vj = (1 - (d / radius)^2)^2 for rest distance d < radius to joint j's centre
+    (joints whose centre repeats an earlier joint's within 1 cm are left out); a face's weight
+    is the mean of its vertices'. Returns (region CSR over faces: offsets (J+1,), faces,
+    weights), (vertex CSR over regions: offsets (V+1,), joints, weights), (vertex-face CSR:
+    offsets (V+1,), faces) and the rest denominators sum_v w_vj^2 A_v (J,) (A_v a third of the
+    area of the faces around v)."""
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    j_count, v_count = len(heads), len(v)
+    keep = np.ones(j_count, dtype=bool)
+    for j in range(1, j_count):
+        keep[j] = np.min(np.linalg.norm(heads[:j] - heads[j], axis=1)) >= 0.01
+    dist = np.linalg.norm(v[:, None, :] - heads[None, :, :], axis=2)  # (V, J), J = 31
+    w = np.where((dist < radius) & keep[None], (1.0 - (dist / radius) ** 2) ** 2, 0.0)
+    vi, ji = np.nonzero(w)
+    vertex_regions = csr(vi, ji, w[vi, ji], v_count)
+    fw = w[f].mean(axis=1)  # (F, J)
+    fi, fj = np.nonzero(fw)
+    region_faces = csr(fj, fi, fw[fi, fj], j_count)
+    area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
+    v_area = np.bincount(f.ravel(), np.repeat(area / 3.0, 3), minlength=v_count)
+    denom = (w**2 * v_area[:, None]).sum(axis=0)
+    rows = f.ravel()
+    cols = np.repeat(np.arange(len(f)), 3)
+    vf_off, vf_faces, _ = csr(rows, cols, np.zeros(len(rows)), v_count)
+    return region_faces, vertex_regions, (vf_off, vf_faces), denom
+
+
+def _default_reference(t: np.ndarray) -> np.ndarray:
+    """(M, 3) unit vectors normal to unit tangents t (M, 3): the least aligned world axis made
+    orthogonal."""
+    ref = np.zeros_like(t)
+    ref[np.arange(len(t)), np.argmin(np.abs(t), axis=1)] = 1.0
+    ref -= np.einsum("ij,ij->i", ref, t)[:, None] * t
+    return ref / np.linalg.norm(ref, axis=1, keepdims=True)
+
+
+class Deformer:
+    """Deforms muscles and skin of one fitted model, frame after frame.
+
+    Args:
+        model: a `fitting.fitted_model.FittedModel`.
+        params: SimParams (validated; defaults if None).
+        device: Warp device ("cpu" by default).
+        anchors: `fitting.anchoring.Anchors` of the model; by default `model.anchors` when the
+            model carries them, else computed here (`compute_anchors` with its defaults).
+
+    The static arrays are uploaded once. `step` keeps the last two skin results for the
+    inertia term; `reset` forgets them.
+    """
+
+    def __init__(self, model, params: SimParams | None = None, device: str = "cpu", anchors=None):
+        import warp as wp
+
+        from fitting.anchoring import box_scales, compute_anchors
+
+        self.params = (params or SimParams()).validate()
+        self.device = device
+        t0 = time.perf_counter()
+        if anchors is None:
+            anchors = getattr(model, "anchors", None)
+        if anchors is None:
+            anchors = compute_anchors(model, device=device)
+        self.anchors = anchors
+        t_anchor = time.perf_counter()
+
+        centres = np.asarray(model.slice_centres, dtype=np.float64)
+        axes = np.asarray(model.slice_axes, dtype=np.float64)
+        fractions = np.asarray(model.slice_fractions, dtype=np.float64)
+        self.n_muscles, self.n_slices = centres.shape[:2]
+        m_count, s_count = self.n_muscles, self.n_slices
+        sites = np.asarray(model.sites, dtype=np.float64)
+        offsets = np.asarray(model.site_offsets, dtype=np.int64)
+        self.n_vertices = len(model.skin_vertices)
+        self.n_joints = len(model.joint_names)
+        if anchors.n_vertices != self.n_vertices or anchors.n_slices != s_count:
+            raise InputError(
+                f"anchors: made for {anchors.n_vertices} vertices and {anchors.n_slices} slices, "
+                f"the model has {self.n_vertices} and {s_count}"
+            )
+        if np.any(np.diff(offsets) < 2) or offsets[-1] != len(sites):
+            raise InputError("site_offsets: expected at least 2 sites per muscle")
+        if np.any(np.diff(fractions, axis=1) <= 0) or fractions.min() <= 0 or fractions.max() >= 1:
+            raise InputError("slice_fractions: expected increasing fractions inside (0, 1)")
+
+        def arr(values, dtype):
+            return wp.array(np.ascontiguousarray(values), dtype=dtype, device=device)
+
+        f32 = np.float32
+        j_count = self.n_joints
+        heads = np.asarray(model.joint_heads, dtype=np.float64)
+        parents = np.asarray(model.joint_parents, dtype=np.int32)
+        ext_sites, ext_segs, ext_off, w_from, w_to, w_radius, self._site_rows = wrap_sites(
+            sites,
+            np.asarray(model.site_segments, np.int32),
+            offsets,
+            parents,
+            heads,
+            self.params.wrap_distance,
+        )
+        self._wrap_from = arr(w_from, wp.int32)
+        self._wrap_to = arr(w_to, wp.int32)
+        self._wrap_radius = arr(w_radius.astype(f32), float)
+        self.n_wrap_sites = len(ext_sites) - len(sites)
+        self._rest_sites = arr(ext_sites.astype(f32), wp.vec3)
+        self._site_segments = arr(ext_segs, wp.int32)
+        self._site_offsets = arr(ext_off.astype(np.int32), wp.int32)
+        self._fractions = arr(fractions.ravel().astype(f32), float)
+        chord = ext_sites[ext_off[:-1] + 1] - ext_sites[ext_off[:-1]]
+        norm = np.linalg.norm(chord, axis=1, keepdims=True)
+        t_start = np.where(norm > 1e-9, chord / np.maximum(norm, 1e-300), [0.0, 0.0, 1.0])
+        self._start_t = arr(t_start.astype(f32), wp.vec3)
+        self._start_u = arr(_default_reference(t_start).astype(f32), wp.vec3)
+
+        self._rot = wp.zeros(j_count, dtype=wp.mat33, device=device)
+        self._trans = wp.zeros(j_count, dtype=wp.vec3, device=device)
+        self._twist = wp.zeros(j_count, dtype=float, device=device)
+        bone = np.asarray(model.joint_tails, dtype=np.float64) - heads
+        length = np.linalg.norm(bone, axis=1)
+        names = list(model.joint_names)
+        pairs = [
+            (names.index(a), names.index(b))
+            for a, b in TWIST_CHILDREN.items()
+            if a in names and b in names and length[names.index(a)] > 1e-6
+        ]
+        self._twist_parent = np.array([a for a, _ in pairs], dtype=np.intp)
+        self._twist_child = np.array([b for _, b in pairs], dtype=np.intp)
+        safe = np.where(length > 1e-6, length, 1.0)
+        self._twist_axis = bone / safe[:, None]
+        self._seg_heads = arr(heads.astype(f32), wp.vec3)
+        self._seg_axes = arr(self._twist_axis.astype(f32), wp.vec3)
+        self._seg_inv_len = arr((1.0 / safe).astype(f32), float)
+
+        ms, mr = m_count * s_count, m_count * (s_count + 2)
+        self._sites = wp.empty(len(ext_sites), dtype=wp.vec3, device=device)
+        self._curve_points = wp.empty(ms, dtype=wp.vec3, device=device)
+        self._curve_frames = wp.empty(ms, dtype=wp.mat33, device=device)
+        self._lengths = wp.empty(m_count, dtype=float, device=device)
+        self._end_t_out = wp.empty(m_count, dtype=wp.vec3, device=device)
+        self._end_u_out = wp.empty(m_count, dtype=wp.vec3, device=device)
+        self._slice_c = wp.empty(ms, dtype=wp.vec3, device=device)
+        self._slice_a0 = wp.empty(ms, dtype=wp.vec3, device=device)
+        self._slice_a1 = wp.empty(ms, dtype=wp.vec3, device=device)
+        self._area = wp.empty(ms, dtype=float, device=device)
+        self._rect_c = wp.empty(mr, dtype=wp.vec3, device=device)
+        self._rect_a = wp.empty(mr, dtype=wp.vec3, device=device)
+        self._rect_b = wp.empty(mr, dtype=wp.vec3, device=device)
+
+        # Rest curves, by the same kernel: their frames define the slices' local coordinates
+        # and their ends the references of the twist.
+        self._end_t = arr(np.tile([0.0, 0.0, 1.0], (m_count, 1)).astype(f32), wp.vec3)
+        self._end_u = arr(np.tile([1.0, 0.0, 0.0], (m_count, 1)).astype(f32), wp.vec3)
+        eye = np.broadcast_to(np.eye(3), (self.n_joints, 3, 3))
+        self._upload_motion(eye, np.zeros((self.n_joints, 3)))
+        self._launch_action_lines(twist_share=0.0)
+        self._end_t = arr(self._end_t_out.numpy(), wp.vec3)
+        self._end_u = arr(self._end_u_out.numpy(), wp.vec3)
+        self._rest_lengths = arr(self._lengths.numpy(), float)
+        rest_points = self._curve_points.numpy().astype(np.float64)
+        rest_frames = self._curve_frames.numpy().astype(np.float64)
+        flat_axes = axes.reshape(ms, 2, 3)
+        local_c = np.linalg.solve(rest_frames, (centres.reshape(ms, 3) - rest_points)[..., None])
+        local_a = np.linalg.solve(rest_frames[:, None], flat_axes[..., None])[..., 0]
+        self._local_c = arr(local_c[..., 0].astype(f32), wp.vec3)
+        self._local_a0 = arr(local_a[:, 0].astype(f32), wp.vec3)
+        self._local_a1 = arr(local_a[:, 1].astype(f32), wp.vec3)
+        self._box = arr(box_scales(axes, anchors.min_box).reshape(ms, 2).astype(f32), wp.vec2)
+
+        belly = np.sin(np.pi * fractions) if self.params.belly_profile == "sine" else None
+        belly = np.ones_like(fractions) if belly is None else belly
+        self._belly = arr(belly.ravel().astype(f32), float)
+        self._scratch_c = wp.empty(ms, dtype=wp.vec3, device=device)
+        self._scratch_a0 = wp.empty(ms, dtype=wp.vec3, device=device)
+        self._scratch_a1 = wp.empty(ms, dtype=wp.vec3, device=device)
+        self._beta = wp.zeros(m_count, dtype=float, device=device)
+        self._volumes = wp.zeros(m_count, dtype=float, device=device)
+        self._rest_volumes = wp.zeros(m_count, dtype=float, device=device)
+        self._launch_bulge_factors(gain=0.0)
+        self._rest_volumes = arr(self._volumes.numpy(), float)
+
+        a = anchors
+        self._kinds = arr(a.kinds.ravel().astype(np.int32), wp.int32)
+        self._indices = arr(a.indices.ravel().astype(np.int32), wp.int32)
+        self._coords = arr(a.coords.reshape(-1, 3).astype(f32), wp.vec3)
+        self._weights = arr(a.weights.ravel().astype(f32), float)
+        self._adj_off = arr(a.adjacency_offsets.astype(np.int32), wp.int32)
+        self._adj = arr(a.adjacency.astype(np.int32), wp.int32)
+        self._adj_rest = arr(a.adjacency_rest_lengths.astype(f32), float)
+        v = self.n_vertices
+        rest_skin = np.asarray(model.skin_vertices, dtype=np.float64)
+        faces = np.asarray(model.skin_faces, dtype=np.int32)
+        regions, vert_regions, vert_faces, denom = joint_regions(
+            rest_skin, faces, heads, self.params.volume_radius
+        )
+        self._faces = arr(faces.ravel(), wp.int32)
+        self._region = [arr(regions[0], wp.int32), arr(regions[1], wp.int32)]
+        self._region.append(arr(regions[2], float))
+        self._vert_region = [arr(vert_regions[0], wp.int32), arr(vert_regions[1], wp.int32)]
+        self._vert_region.append(arr(vert_regions[2], float))
+        self._vert_faces = [arr(vert_faces[0], wp.int32), arr(vert_faces[1], wp.int32)]
+        self._inv_denom = arr(np.where(denom > 0, 1.0 / np.maximum(denom, 1e-30), 0.0), float)
+        self._centroids = wp.empty(len(faces), dtype=wp.vec3, device=device)
+        self._area_vectors = wp.empty(len(faces), dtype=wp.vec3, device=device)
+        self._region_volumes = wp.zeros(j_count, dtype=float, device=device)
+        self._rest_region_volumes = wp.zeros(j_count, dtype=float, device=device)
+        self._upload_motion(eye, np.zeros((self.n_joints, 3)))
+        self._launch_region_volumes(arr(rest_skin.astype(f32), wp.vec3))
+        self._rest_region_volumes = arr(self._region_volumes.numpy(), float)
+        self._anchored = wp.empty(v, dtype=wp.vec3, device=device)
+        self._x = [wp.empty(v, dtype=wp.vec3, device=device) for _ in range(2)]
+        self._previous = wp.empty(v, dtype=wp.vec3, device=device)
+        self._before = wp.empty(v, dtype=wp.vec3, device=device)
+        self._predicted = wp.empty(v, dtype=wp.vec3, device=device)
+        self._has_history = False
+        self.setup_seconds = {
+            "anchors": t_anchor - t0,
+            "upload": time.perf_counter() - t_anchor,
+        }
+
+    # -- frame --------------------------------------------------------------------------------
+
+    def reset(self) -> None:
+        """Forget the previous frames (the next step has no inertia from the past)."""
+        self._has_history = False
+
+    def _upload_motion(self, rotations, translations) -> None:
+        rot = np.asarray(rotations, dtype=np.float64)
+        trans = np.asarray(translations, dtype=np.float64)
+        j = self.n_joints
+        if rot.shape != (j, 3, 3) or trans.shape != (j, 3):
+            raise InputError(
+                f"segment motion: expected rotations ({j}, 3, 3) and translations ({j}, 3), "
+                f"got {rot.shape} and {trans.shape}"
+            )
+        if not (np.all(np.isfinite(rot)) and np.all(np.isfinite(trans))):
+            raise InputError("segment motion: contains NaN or infinite values")
+        self._rot.assign(rot.astype(np.float32))
+        self._trans.assign(trans.astype(np.float32))
+        self._twist.assign(self.segment_twists(rot).astype(np.float32))
+
+    def segment_twists(self, rotations: np.ndarray) -> np.ndarray:
+        """(J,) radians each segment spreads along its length this frame: bone_twist_share
+        times the twist of its `TWIST_CHILDREN` child relative to it about its rest axis
+        (swing-twist split of Q = R_parent^T R_child: tau = 2 atan2(vee(Q - Q^T) . a / 2,
+        (1 + trace Q) / 2)); 0 for the other segments."""
+        out = np.zeros(self.n_joints)
+        share = self.params.bone_twist_share
+        if share == 0.0 or len(self._twist_parent) == 0:
+            return out
+        par, chi = self._twist_parent, self._twist_child
+        q = np.swapaxes(rotations[par], 1, 2) @ rotations[chi]
+        vee = np.stack(
+            [q[:, 2, 1] - q[:, 1, 2], q[:, 0, 2] - q[:, 2, 0], q[:, 1, 0] - q[:, 0, 1]], 1
+        )
+        s = 0.5 * np.einsum("ij,ij->i", vee, self._twist_axis[par])
+        c = 0.5 * (1.0 + np.trace(q, axis1=1, axis2=2))
+        out[par] = share * 2.0 * np.arctan2(s, c)
+        return out
+
+    def _launch_action_lines(self, twist_share: float) -> None:
+        import warp as wp
+
+        from sim.deform_kernels import action_lines
+
+        wp.launch(
+            action_lines,
+            dim=self.n_muscles,
+            inputs=[
+                self._rest_sites,
+                self._site_segments,
+                self._site_offsets,
+                self._rot,
+                self._trans,
+                self._seg_heads,
+                self._seg_axes,
+                self._seg_inv_len,
+                self._twist,
+                self._wrap_from,
+                self._wrap_to,
+                self._wrap_radius,
+                self._fractions,
+                self._start_t,
+                self._start_u,
+                self._end_t,
+                self._end_u,
+                float(twist_share),
+                self.n_slices,
+                self.params.curve_samples,
+            ],
+            outputs=[
+                self._sites,
+                self._curve_points,
+                self._curve_frames,
+                self._lengths,
+                self._end_t_out,
+                self._end_u_out,
+            ],
+            device=self.device,
+        )
+
+    def _launch_bulge_factors(self, gain: float) -> None:
+        import warp as wp
+
+        from sim.deform_kernels import bulge_factors
+
+        wp.launch(
+            bulge_factors,
+            dim=self.n_muscles,
+            inputs=[
+                self._curve_points,
+                self._curve_frames,
+                self._sites,
+                self._site_offsets,
+                self._local_c,
+                self._local_a0,
+                self._local_a1,
+                self._belly,
+                self._rest_volumes,
+                float(gain),
+                float(self.params.min_area_scale),
+                self.n_slices,
+                BULGE_NEWTON_STEPS,
+            ],
+            outputs=[
+                self._scratch_c,
+                self._scratch_a0,
+                self._scratch_a1,
+                self._beta,
+                self._volumes,
+            ],
+            device=self.device,
+        )
+
+    def _launch_region_volumes(self, x) -> None:
+        import warp as wp
+
+        from sim.deform_kernels import face_geometry, region_volumes
+
+        wp.launch(
+            face_geometry,
+            dim=len(self._centroids),
+            inputs=[x, self._faces],
+            outputs=[self._centroids, self._area_vectors],
+            device=self.device,
+        )
+        wp.launch(
+            region_volumes,
+            dim=self.n_joints,
+            inputs=[
+                self._centroids,
+                self._area_vectors,
+                *self._region,
+                self._rot,
+                self._trans,
+                self._seg_heads,
+            ],
+            outputs=[self._region_volumes],
+            device=self.device,
+        )
+
+    def step(
+        self,
+        segment_rotations: np.ndarray,
+        segment_translations: np.ndarray,
+        timings: dict[str, float] | None = None,
+    ) -> DeformState:
+        """Deform one frame.
+
+        Args:
+            segment_rotations: (J, 3, 3) R_j, segment_translations: (J, 3) t_j (metres): a rest
+                point p of segment j is at R_j p + t_j in this frame.
+            timings: if given, seconds per stage are added to it ("upload", "action_lines",
+                "bulge", "anchor", "relax", "volume", "download"), with a device sync after
+                each.
+
+        Returns:
+            DeformState of this frame.
+        """
+        import warp as wp
+
+        from sim.deform_kernels import (
+            anchor_skin,
+            bulge_slices,
+            predict_inertia,
+            relax_springs,
+            restore_volume,
+        )
+
+        p = self.params
+        dev = self.device
+        clock = [time.perf_counter()]
+
+        def mark(name: str) -> None:
+            if timings is not None:
+                wp.synchronize_device(dev)
+                now = time.perf_counter()
+                timings[name] = timings.get(name, 0.0) + now - clock[0]
+                clock[0] = now
+
+        self._upload_motion(segment_rotations, segment_translations)
+        mark("upload")
+        self._launch_action_lines(p.twist_share)
+        mark("action_lines")
+        self._launch_bulge_factors(p.bulge_gain)
+        wp.launch(
+            bulge_slices,
+            dim=self.n_muscles * self.n_slices,
+            inputs=[
+                self._scratch_c,
+                self._scratch_a0,
+                self._scratch_a1,
+                self._sites,
+                self._site_offsets,
+                self._box,
+                self._belly,
+                self._beta,
+                float(p.min_area_scale),
+                float(self.anchors.end_box_fraction),
+                self.n_slices,
+            ],
+            outputs=[
+                self._slice_c,
+                self._slice_a0,
+                self._slice_a1,
+                self._area,
+                self._rect_c,
+                self._rect_a,
+                self._rect_b,
+            ],
+            device=dev,
+        )
+        mark("bulge")
+        wp.launch(
+            anchor_skin,
+            dim=self.n_vertices,
+            inputs=[
+                self._kinds,
+                self._indices,
+                self._coords,
+                self._weights,
+                self._rot,
+                self._trans,
+                self._seg_heads,
+                self._seg_axes,
+                self._seg_inv_len,
+                self._twist,
+                self._rect_c,
+                self._rect_a,
+                self._rect_b,
+                self.anchors.k_nearest,
+                self.n_slices,
+            ],
+            outputs=[self._anchored],
+            device=dev,
+        )
+        mark("anchor")
+        use_inertia = p.inertia > 0.0
+        if use_inertia:
+            if not self._has_history:
+                wp.copy(self._previous, self._anchored)
+                wp.copy(self._before, self._anchored)
+            wp.launch(
+                predict_inertia,
+                dim=self.n_vertices,
+                inputs=[self._previous, self._before, float(1.0 - p.damping)],
+                outputs=[self._predicted],
+                device=dev,
+            )
+        predicted = self._predicted if use_inertia else self._anchored
+        current = self._anchored
+        for it in range(p.iterations):
+            out = self._x[it % 2]
+            wp.launch(
+                relax_springs,
+                dim=self.n_vertices,
+                inputs=[
+                    current,
+                    self._anchored,
+                    predicted,
+                    self._adj_off,
+                    self._adj,
+                    self._adj_rest,
+                    float(p.edge_stiffness),
+                    float(p.anchor_stiffness),
+                    float(p.inertia),
+                ],
+                outputs=[out],
+                device=dev,
+            )
+            current = out
+        mark("relax")
+        if p.volume_restore > 0.0:
+            self._launch_region_volumes(current)
+            out = self._x[p.iterations % 2] if current is not self._anchored else self._x[0]
+            wp.launch(
+                restore_volume,
+                dim=self.n_vertices,
+                inputs=[
+                    current,
+                    self._area_vectors,
+                    *self._vert_faces,
+                    *self._vert_region,
+                    self._region_volumes,
+                    self._rest_region_volumes,
+                    self._inv_denom,
+                    float(p.volume_restore),
+                ],
+                outputs=[out],
+                device=dev,
+            )
+            current = out
+        mark("volume")
+        if use_inertia:
+            wp.copy(self._before, self._previous)
+            wp.copy(self._previous, current)
+            self._has_history = True
+        m, s = self.n_muscles, self.n_slices
+        axes = np.stack([self._slice_a0.numpy(), self._slice_a1.numpy()], axis=1)
+        state = DeformState(
+            skin_points=current.numpy().copy(),
+            anchored_points=self._anchored.numpy().copy(),
+            slice_centres=self._slice_c.numpy().reshape(m, s, 3).copy(),
+            slice_axes=axes.reshape(m, s, 2, 3),
+            area_scales=self._area.numpy().reshape(m, s).copy(),
+            sites=self._sites.numpy()[self._site_rows],
+            muscle_lengths=self._lengths.numpy().copy(),
+            segment_rotations=np.array(segment_rotations, dtype=np.float64),
+            segment_translations=np.array(segment_translations, dtype=np.float64),
+        )
+        mark("download")
+        return state
+
+    def rest_lengths(self) -> np.ndarray:
+        """(M,) sampled action-line lengths at rest, metres (the bulging reference)."""
+        return self._rest_lengths.numpy().astype(np.float64)
+
+    def rectangles(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The last frame's anchoring rectangles: centres, half-axes a, b, each (M, S+2, 3)."""
+        shape = (self.n_muscles, self.n_slices + 2, 3)
+        return (
+            self._rect_c.numpy().reshape(shape).astype(np.float64),
+            self._rect_a.numpy().reshape(shape).astype(np.float64),
+            self._rect_b.numpy().reshape(shape).astype(np.float64),
+        )

@@ -1,0 +1,396 @@
+"""Per-frame deformation (issue 5) on the real fitted `john`: rest and rigid motions exactly
+reproduced, muscles bulging with their volume kept, joint collapse and candy-wrapper against
+usd-core linear blend skinning with MakeHuman's cmu_mb weights, the spring sweep on the CMU walk,
+same bits twice. Tolerances are stated with each check.
+
+Joint volume ("skin volume within 10 cm of the joint centre"): the skin's material volume in the
+ball, the integral over the ball of the skin's generalised winding number, i.e. what the
+divergence theorem gives for the skin clipped by the sphere (a region covered twice by
+interpenetrating skin counts twice, an inverted one negatively). It is estimated on a 5 mm grid
+of points in the ball with Warp's winding-number query at thresholds 0.5, 1.5 and -0.5
+(count(w > 0.5) + count(w > 1.5) - count(w < -0.5)). Wrist cross-section: the area enclosed by
+the skin's section with the plane through the wrist centre normal to the forearm axis (the
+loop within 8 cm of the centre, signed shoelace sum oriented by the face normals).
+"""
+
+from __future__ import annotations
+
+import itertools
+from pathlib import Path
+
+import numpy as np
+import pytest
+import warp as wp
+
+from fitting.anchoring import compute_anchors, evaluate_anchors
+from fitting.criteria import muscle_meshes
+from fitting.fit import fit_body
+from scenes.body import builtin_body
+from scenes.errors import InputError
+from sim.bench_frame import bench_frame, lbs_skin
+from sim.deform_kernels import winding_above
+from sim.deformer import Deformer, SimParams, axis_angle_matrix, forward_kinematics
+
+WALK = Path(__file__).resolve().parent.parent / "scenes" / "mocap" / "cmu_07_01_walk.bvh"
+REST_TOL_M = 1e-5
+RIGID_TOL_M = 1e-4
+
+
+@pytest.fixture(scope="module")
+def body():
+    return builtin_body("john")
+
+
+@pytest.fixture(scope="module")
+def model(body):
+    return fit_body(body)
+
+
+@pytest.fixture(scope="module")
+def anchors(model):
+    return compute_anchors(model)
+
+
+@pytest.fixture(scope="module")
+def deformer(model, anchors):
+    return Deformer(model, SimParams(), anchors=anchors)
+
+
+def _unit(v):
+    return v / np.linalg.norm(v)
+
+
+def _joint(model, name: str) -> int:
+    return list(model.joint_names).index(name)
+
+
+def _pose(model, rotations: dict[str, np.ndarray]):
+    local = np.tile(np.eye(3), (len(model.joint_names), 1, 1))
+    for name, rot in rotations.items():
+        local[_joint(model, name)] = rot
+    return forward_kinematics(model.joint_parents, model.joint_heads, local)
+
+
+def _flexion(model, upper: str, lower: str, degrees: float):
+    """The lower segment (and its children) turned about its head in the plane of the two
+    bones until the angle between the bone directions is `degrees` (0 = straight)."""
+    i, j = _joint(model, upper), _joint(model, lower)
+    u = _unit(model.joint_tails[i] - model.joint_heads[i])
+    v = _unit(model.joint_tails[j] - model.joint_heads[j])
+    rest = np.arccos(np.clip(u @ v, -1, 1))
+    axis = np.cross(u, v)
+    return _pose(model, {lower: axis_angle_matrix(axis, np.radians(degrees) - rest)})
+
+
+def _identity(model):
+    j = len(model.joint_names)
+    return np.tile(np.eye(3), (j, 1, 1)), np.zeros((j, 3))
+
+
+def material_volume(vertices, faces, centre, radius=0.1, spacing=0.005) -> float:
+    """Integral of the skin's winding number over the ball (module doc), m^3."""
+    g = np.arange(-radius, radius + 1e-12, spacing)
+    grid = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    points = grid[np.linalg.norm(grid, axis=1) <= radius] + centre
+    mesh = wp.Mesh(
+        points=wp.array(np.asarray(vertices, np.float32), dtype=wp.vec3),
+        indices=wp.array(np.asarray(faces, np.int32).ravel(), dtype=wp.int32),
+        support_winding_number=True,
+    )
+    pts = wp.array(points.astype(np.float32), dtype=wp.vec3)
+    counts = []
+    for threshold in (0.5, 1.5, -0.5):
+        out = wp.empty(len(points), dtype=wp.int32)
+        wp.launch(winding_above, dim=len(points), inputs=[mesh.id, pts, 10.0, 2.0, threshold],
+                  outputs=[out])  # fmt: skip
+        counts.append(int(out.numpy().sum()))
+    inverted = len(points) - counts[2]
+    return (counts[0] + counts[1] - inverted) * spacing**3
+
+
+def section_area(vertices, faces, centre, normal, radius=0.08) -> float:
+    """Area enclosed by the skin's section with the plane (centre, normal) near the centre, m^2
+    (module doc)."""
+    x = np.asarray(vertices, dtype=np.float64)
+    n = _unit(normal)
+    s = (x - centre) @ n
+    s = np.where(s == 0.0, 1e-12, s)
+    tri = x[faces]
+    ts = s[faces]
+    crossing = (ts.min(axis=1) < 0) & (ts.max(axis=1) > 0)
+    tri, ts = tri[crossing], ts[crossing]
+    pts = []
+    for a, b in ((0, 1), (1, 2), (2, 0)):
+        cut = (ts[:, a] < 0) != (ts[:, b] < 0)
+        w = np.where(cut, ts[:, a] / np.where(cut, ts[:, a] - ts[:, b], 1.0), 0.0)
+        pts.append((cut, tri[:, a] + w[:, None] * (tri[:, b] - tri[:, a])))
+    cuts = np.stack([c for c, _ in pts], axis=1)
+    ends = np.stack([p for _, p in pts], axis=1)
+    order = np.argsort(~cuts, axis=1, kind="stable")[:, :2]
+    q0 = ends[np.arange(len(ends)), order[:, 0]]
+    q1 = ends[np.arange(len(ends)), order[:, 1]]
+    face_n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    flip = np.einsum("ij,ij->i", q1 - q0, np.cross(n, face_n)) < 0
+    q0, q1 = np.where(flip[:, None], q1, q0), np.where(flip[:, None], q0, q1)
+    near = (np.linalg.norm(q0 - centre, axis=1) < radius) & (
+        np.linalg.norm(q1 - centre, axis=1) < radius
+    )
+    return float(0.5 * (np.cross(q0[near] - centre, q1[near] - centre) @ n).sum())
+
+
+def _muscle_volume(state, model, m: int) -> float:
+    o0, o1 = model.site_offsets[m], model.site_offsets[m + 1]
+    verts, faces, _ = muscle_meshes(
+        state.slice_centres[m : m + 1].astype(np.float64),
+        state.slice_axes[m : m + 1].astype(np.float64),
+        40,
+        state.sites[o0 : o0 + 1].astype(np.float64),
+        state.sites[o1 - 1 : o1].astype(np.float64),
+    )
+    a, b, c = verts[faces[:, 0]], verts[faces[:, 1]], verts[faces[:, 2]]
+    return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
+
+
+def _areas(axes) -> np.ndarray:
+    return (
+        np.pi * np.linalg.norm(axes[..., 0, :], axis=-1) * np.linalg.norm(axes[..., 1, :], axis=-1)
+    )
+
+
+# --- parameters and inputs ------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("change", "field"),
+    [
+        ({"edge_stiffness": -1.0}, "edge_stiffness"),
+        ({"anchor_stiffness": 0.0}, "anchor_stiffness"),
+        ({"iterations": 2.5}, "iterations"),
+        ({"iterations": -1}, "iterations"),
+        ({"bulge_gain": float("nan")}, "bulge_gain"),
+        ({"damping": 1.5}, "damping"),
+        ({"inertia": -0.1}, "inertia"),
+        ({"twist_share": 2.0}, "twist_share"),
+        ({"bone_twist_share": -0.5}, "bone_twist_share"),
+        ({"belly_profile": "cubic"}, "belly_profile"),
+        ({"curve_samples": 0}, "curve_samples"),
+        ({"wrap_distance": -0.1}, "wrap_distance"),
+        ({"volume_restore": 3.0}, "volume_restore"),
+        ({"volume_radius": 0.0}, "volume_radius"),
+        ({"min_area_scale": 0.0}, "min_area_scale"),
+    ],
+)
+def test_bad_sim_params_name_the_field(change, field):
+    with pytest.raises(InputError, match=f"sim parameter {field}"):
+        SimParams(**change).validate()
+
+
+def test_bad_motion_is_refused(model, deformer, anchors):
+    rot, trans = _identity(model)
+    with pytest.raises(InputError, match="segment motion"):
+        deformer.step(rot[:-1], trans[:-1])
+    bad = trans.copy()
+    bad[3, 1] = np.nan
+    with pytest.raises(InputError, match="NaN"):
+        deformer.step(rot, bad)
+    other = compute_anchors(model)
+    object.__setattr__(other, "kinds", other.kinds[:-1])
+    with pytest.raises(InputError, match="anchors"):
+        Deformer(model, anchors=other)
+
+
+# --- analytic cases ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "params",
+    [
+        SimParams(),
+        SimParams(iterations=0),
+        SimParams(iterations=40, edge_stiffness=10.0, anchor_stiffness=0.1),
+        SimParams(inertia=2.0, damping=0.0),
+        SimParams(bulge_gain=3.0, twist_share=0.0, bone_twist_share=0.0, wrap_distance=0.0),
+        SimParams(volume_restore=0.0, belly_profile="uniform", curve_samples=16),
+    ],
+    ids=["defaults", "no-relax", "stiff", "inertia", "gains", "options"],
+)
+def test_rest_pose_gives_the_rest_skin(model, anchors, params):
+    """Rest pose in (identity motions), three frames running: skin within 1e-5 m of the rest
+    skin, slices within 1e-5 m of the fitted ones, area scales 1 to 1e-6."""
+    d = Deformer(model, params, anchors=anchors)
+    rot, trans = _identity(model)
+    for _ in range(3):
+        state = d.step(rot, trans)
+    assert np.abs(state.skin_points - model.skin_vertices).max() <= REST_TOL_M
+    assert np.abs(state.slice_centres - model.slice_centres).max() <= REST_TOL_M
+    assert np.abs(state.slice_axes - model.slice_axes).max() <= REST_TOL_M
+    assert np.abs(state.area_scales - 1.0).max() <= 1e-6
+    assert np.abs(state.sites - model.sites).max() <= REST_TOL_M
+
+
+def test_rigid_motion_moves_everything_rigidly(model, deformer):
+    """The whole body turned (random rotation) and moved: skin, slices and sites follow that
+    rigid motion to 1e-4 m, areas unchanged to 1e-4."""
+    rng = np.random.default_rng(7)
+    rot = axis_angle_matrix(rng.normal(size=3), 2.3)
+    shift = np.array([0.4, -1.2, 0.3])
+    j = len(model.joint_names)
+    state = deformer.step(np.tile(rot, (j, 1, 1)), np.tile(shift, (j, 1)))
+    assert np.abs(state.skin_points - (model.skin_vertices @ rot.T + shift)).max() <= RIGID_TOL_M
+    assert np.abs(state.slice_centres - (model.slice_centres @ rot.T + shift)).max() <= RIGID_TOL_M
+    assert np.abs(state.slice_axes - model.slice_axes @ rot.T).max() <= RIGID_TOL_M
+    assert np.abs(state.sites - (model.sites @ rot.T + shift)).max() <= RIGID_TOL_M
+    assert np.abs(state.area_scales - 1.0).max() <= 1e-4
+    bone_r, bone_t = state.bone_transforms(model.bone_segments)
+    assert bone_r.shape == (len(model.bone_segments), 3, 3) and np.allclose(bone_t, shift)
+
+
+def test_anchor_kernel_matches_the_numpy_reference(model, anchors):
+    """A random pose (every joint turned up to 0.5 rad): the Warp anchoring equals
+    `evaluate_anchors` (float64) on the same rectangles and motions to 1e-5 m."""
+    rng = np.random.default_rng(2)
+    j = len(model.joint_names)
+    local = np.stack(
+        [axis_angle_matrix(rng.normal(size=3), rng.uniform(-0.5, 0.5)) for _ in range(j)]
+    )
+    rot, trans = forward_kinematics(model.joint_parents, model.joint_heads, local)
+    d = Deformer(model, SimParams(bone_twist_share=0.0), anchors=anchors)
+    state = d.step(rot, trans)
+    expected = evaluate_anchors(anchors, *d.rectangles(), rot, trans)
+    assert np.abs(state.anchored_points - expected).max() <= 1e-5
+
+
+# --- muscles ----------------------------------------------------------------------------------
+
+
+def test_elbow_flexion_bulges_the_biceps_and_stretches_the_triceps(model, deformer):
+    """Left elbow flexed to 120 degrees: every biceps brachii slice grows in area and each head
+    keeps its volume (closed 40-point lofted mesh) within 3 % of rest; each triceps head gets
+    longer (> 2 %) and every one of its slices thinner."""
+    rest = deformer.step(*_identity(model))
+    bent = deformer.step(*_flexion(model, "LeftArm", "LeftForeArm", 120.0))
+    rest_len = deformer.rest_lengths()
+    names = list(model.muscle_names)
+    for name in ("BIClong_left", "BICshort_left"):
+        m = names.index(name)
+        assert bent.muscle_lengths[m] < 0.95 * rest_len[m], name
+        assert (_areas(bent.slice_axes[m]) > 1.001 * _areas(rest.slice_axes[m])).all(), name
+        ratio = _muscle_volume(bent, model, m) / _muscle_volume(rest, model, m)
+        assert abs(ratio - 1.0) <= 0.03, (name, ratio)
+    for name in ("TRIlong_left", "TRIlat_left", "TRImed_left"):
+        m = names.index(name)
+        assert bent.muscle_lengths[m] > 1.02 * rest_len[m], name
+        assert (_areas(bent.slice_axes[m]) < 0.999 * _areas(rest.slice_axes[m])).all(), name
+
+
+# --- skin against linear blend skinning -------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("upper", "lower"),
+    [("LeftArm", "LeftForeArm"), ("LeftUpLeg", "LeftLeg")],
+    ids=["elbow", "knee"],
+)
+def test_joint_volume_at_120_degrees_beats_lbs(model, deformer, upper, lower):
+    """At 120 degrees of flexion the material volume within 10 cm of the joint centre stays
+    within 10 % of rest, and closer to rest than usd-core LBS with the cmu_mb weights."""
+    rot, trans = _flexion(model, upper, lower, 120.0)
+    centre = model.joint_heads[_joint(model, lower)]
+    tip = model.joint_tails[_joint(model, lower)]
+    base = model.joint_heads[_joint(model, upper)]
+    moved_tip = rot[_joint(model, lower)] @ tip + trans[_joint(model, lower)]
+    assert np.linalg.norm(moved_tip - base) < np.linalg.norm(tip - base)  # it flexes
+    faces = model.skin_faces
+    v_rest = material_volume(model.skin_vertices, faces, centre)
+    ours = material_volume(deformer.step(rot, trans).skin_points, faces, centre) / v_rest
+    lbs = material_volume(lbs_skin(model, rot, trans), faces, centre) / v_rest
+    assert abs(ours - 1.0) <= 0.10, (ours, lbs)
+    assert abs(ours - 1.0) < abs(lbs - 1.0), (ours, lbs)
+
+
+def test_wrist_twist_keeps_the_cross_section(model, deformer):
+    """Left hand twisted 90 degrees about the forearm axis: the wrist cross-section keeps at
+    least 80 % of its rest area, and more than LBS keeps."""
+    fa, hand = _joint(model, "LeftForeArm"), _joint(model, "LeftHand")
+    axis = _unit(model.joint_heads[hand] - model.joint_heads[fa])
+    rot, trans = _pose(model, {"LeftHand": axis_angle_matrix(axis, np.radians(90.0))})
+    centre = model.joint_heads[hand]
+    faces = model.skin_faces
+    rest = section_area(model.skin_vertices, faces, centre, axis)
+    assert 5e-4 < rest < 5e-3  # a wrist: 5 to 50 cm^2
+    ours = section_area(deformer.step(rot, trans).skin_points, faces, centre, axis) / rest
+    lbs = section_area(lbs_skin(model, rot, trans), faces, centre, axis) / rest
+    assert ours >= 0.8 and ours > lbs, (ours, lbs)
+
+
+# --- the walk: springs, determinism, inertia ---------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def walk(body):
+    from sim.articulated import articulated_from_body
+    from sim.drive import drive_kinematic
+    from sim.retarget import load_motion
+
+    art = articulated_from_body(body)
+    motion = load_motion(WALK, body.skeleton, frames=(1, 121))
+    mats = drive_kinematic(art, motion).skinning_matrices(art.rest_rotations, body.skeleton.heads)
+    return mats[::12, :, :3, :3], mats[::12, :, :3, 3]
+
+
+def _rms_strain(points, anchors) -> float:
+    i, j = anchors.spring_edges.T
+    length = np.linalg.norm(points[i].astype(np.float64) - points[j], axis=1)
+    rest = anchors.spring_rest_lengths
+    return float(np.sqrt(np.mean(((length - rest) / rest) ** 2)))
+
+
+def test_edge_stiffness_orders_the_edge_strain_on_the_walk(model, anchors, walk):
+    """Ten frames of the CMU walk (kinematic drive): the RMS edge strain over all frames falls
+    strictly as edge_stiffness goes 0.1, 0.3, 1, 3, 10."""
+    rots, trans = walk
+    strains = []
+    for k in (0.1, 0.3, 1.0, 3.0, 10.0):
+        d = Deformer(model, SimParams(edge_stiffness=k), anchors=anchors)
+        per_frame = [
+            _rms_strain(d.step(r, t).skin_points, anchors) for r, t in zip(rots, trans, strict=True)
+        ]
+        strains.append(float(np.sqrt(np.mean(np.square(per_frame)))))
+    assert all(a > b for a, b in itertools.pairwise(strains)), strains
+
+
+def test_same_inputs_give_the_same_bits(model, anchors, walk):
+    """Two Deformers with inertia on the same walk frames, and one of them again after
+    reset: bit-identical skin and slices."""
+    rots, trans = walk
+    params = SimParams(inertia=0.5, damping=0.2)
+    a, b = Deformer(model, params, anchors=anchors), Deformer(model, params, anchors=anchors)
+    runs = [[x.step(r, t) for r, t in zip(rots, trans, strict=True)] for x in (a, b)]
+    a.reset()
+    runs.append([a.step(r, t) for r, t in zip(rots, trans, strict=True)])
+    for other in runs[1:]:
+        for s, o in zip(runs[0], other, strict=True):
+            assert np.array_equal(s.skin_points, o.skin_points)
+            assert np.array_equal(s.slice_centres, o.slice_centres)
+            assert np.array_equal(s.slice_axes, o.slice_axes)
+
+
+def test_inertia_lags_then_settles(model, anchors):
+    """The knee snapped to 90 degrees and held: with inertia the skin lags behind the
+    inertia-free result at first (> 1 mm somewhere), and the gap shrinks as the pose is held."""
+    rest, bent = _identity(model), _flexion(model, "LeftUpLeg", "LeftLeg", 90.0)
+    plain = Deformer(model, SimParams(), anchors=anchors).step(*bent).skin_points
+    d = Deformer(model, SimParams(inertia=1.0, damping=0.3), anchors=anchors)
+    d.step(*rest)
+    gaps = [np.abs(d.step(*bent).skin_points - plain).max() for _ in range(12)]
+    assert gaps[0] > 1e-3
+    assert gaps[-1] < 0.5 * gaps[0], gaps
+
+
+def test_bench_frame_reports_stages_and_lbs(model):
+    """The benchmark function runs (two frames) and reports every stage, LBS and their ratio."""
+    report = bench_frame(model, None, 2)
+    for key in ("step", "action_lines", "bulge", "anchor", "relax", "volume", "lbs"):
+        assert report[f"{key}_ms_per_frame"] > 0.0, key
+    assert report["step_over_lbs"] > 0.0 and report["n_vertices"] == len(model.skin_vertices)
+    assert abs(sum(report["stage_shares"].values()) - 1.0) < 1e-9
