@@ -257,7 +257,7 @@ def fit_body(
 
     maps = placement.maps
     metadata = {
-        "fit_params": _params_json(params),
+        "fit_params": fit_params_json(params),
         "criteria": criteria,
         "morph": _plain(morph.stats),
         "limit_names": list(morph.limit_names),
@@ -309,7 +309,8 @@ def fit_body(
     )
 
 
-def _params_json(params: FitParams) -> dict:
+def fit_params_json(params: FitParams) -> dict:
+    """The parameters as stored in a FittedModel's metadata."""
     return _plain(asdict(params))
 
 

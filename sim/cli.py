@@ -28,6 +28,18 @@ def _cmd_fit(args: argparse.Namespace) -> int:
     return fit.run(args)
 
 
+def _cmd_animate(args: argparse.Namespace) -> int:
+    from sim.commands import animate
+
+    return animate.run(args)
+
+
+def _cmd_preview(args: argparse.Namespace) -> int:
+    from sim.commands import preview
+
+    return preview.run(args)
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from sim.commands import bench
 
@@ -59,13 +71,21 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser(
         "demo",
-        help="run the built-in demo on real data",
+        help="the built-in demo: john + the CMU walk, end to end, into out/demo/",
         description=(
-            "Run the most complete pipeline that exists on the built-in body `john` and the "
-            "CMU walk clip, and print what each stage produced."
+            "Fit the generic model inside the built-in body john (cached after the first run), "
+            "play the bundled CMU walk clip on it (MuJoCo drive, Warp deformation), write the "
+            "USD stage out/demo/john_walk.usdc, a contact sheet of the walk and a picture of "
+            "the fit, and print how to open the stage."
         ),
     )
     p.add_argument("--out", default="out/demo", help="output folder (default: out/demo)")
+    p.add_argument(
+        "--mode",
+        choices=["kinematic", "tracked"],
+        default="kinematic",
+        help="drive mode (default: kinematic)",
+    )
     p.set_defaults(func=_cmd_demo)
 
     p = sub.add_parser(
@@ -96,7 +116,93 @@ def build_parser() -> argparse.ArgumentParser:
         "cross_scale_override (SEGMENT:FACTOR,...)",
     )
     p.add_argument("--no-mjcf", action="store_true", help="do not write the MuJoCo model")
+    p.add_argument(
+        "--no-picture",
+        action="store_true",
+        help="do not render the front/side/back picture of the fit (NAME.png)",
+    )
     p.set_defaults(func=_cmd_fit)
+
+    p = sub.add_parser(
+        "animate",
+        help="play a BVH clip on a fitted model and write USD",
+        description=(
+            "Play a motion-capture clip (BVH) on a fitted model: retarget it onto the fitted "
+            "skeleton, drive the MuJoCo body (kinematic playback or mocap-tracking physics), "
+            "deform muscles and skin with Warp every frame, and stream the result to a USD "
+            "stage. Given a built-in body name instead of a .fit.npz, the body is fitted first "
+            "and the fit cached next to the output."
+        ),
+    )
+    p.add_argument("model", metavar="FIT_OR_BODY", help="a .fit.npz file or a built-in body name")
+    p.add_argument("--motion", required=True, help="the BVH clip")
+    p.add_argument("-o", "--output", required=True, help="USD stage to write (.usdc or .usda)")
+    p.add_argument(
+        "--mode",
+        choices=["kinematic", "tracked"],
+        default="kinematic",
+        help="kinematic: joint rotations played back; tracked: physics with floor contact "
+        "following the clip through weld constraints (default: kinematic)",
+    )
+    p.add_argument(
+        "--frames",
+        metavar="A:B",
+        help="clip frames A to B-1 (default: the whole clip; a BVH whose frame 0 is its rest "
+        "T-pose starts at frame 1)",
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        metavar="NAME=VALUE",
+        help="simulation parameter, repeatable: edge_stiffness (1.0), anchor_stiffness (1.0), "
+        "iterations (10), bulge_gain (1.0), damping (0.1), inertia (0.0), ...",
+    )
+    p.add_argument("--mapping", help="JSON joint-name map for BVHs with other joint names")
+    p.add_argument("--summary-json", help="also write the run summary as JSON here")
+    p.add_argument(
+        "--gif",
+        metavar="PATH",
+        help="also render a short animation of the result (GIF; MP4 if imageio-ffmpeg is "
+        "installed and PATH ends in .mp4)",
+    )
+    p.set_defaults(func=_cmd_animate)
+
+    p = sub.add_parser(
+        "preview",
+        help="render frames of a stage written by anatomorph to a contact sheet or GIF",
+        description=(
+            "Render frames of a USD stage written by `anatomorph animate` on the CPU (Warp ray "
+            "casting: translucent skin, muscles coloured by group, bones, floor shadow) into a "
+            "PNG contact sheet, an animated GIF, or an MP4 when imageio-ffmpeg is installed."
+        ),
+    )
+    p.add_argument("stage", help="a .usdc/.usda written by anatomorph")
+    p.add_argument(
+        "--frames",
+        help="frames as 0,60,120 or START:STOP:STEP (default: 6 frames spread over the clip)",
+    )
+    p.add_argument("-o", "--output", required=True, help="picture to write: .png, .gif or .mp4")
+    p.add_argument("--width", type=int, default=640, help="pixels per frame (default 640)")
+    p.add_argument("--height", type=int, default=480, help="pixels per frame (default 480)")
+    p.add_argument(
+        "--view",
+        default="side",
+        choices=["front", "side", "back", "left", "right"],
+        help="camera direction (default: side)",
+    )
+    p.add_argument(
+        "--skin-opacity",
+        dest="skin_opacity",
+        type=float,
+        default=0.35,
+        help="0 hides the skin, 1 is opaque (default 0.35)",
+    )
+    p.add_argument("--columns", type=int, help="pictures per row of the sheet (default: up to 4)")
+    p.add_argument(
+        "--fixed-camera", action="store_true", help="keep the camera still (default: follow)"
+    )
+    p.add_argument("--fps", type=float, help="animation speed (default: the clip's)")
+    p.set_defaults(func=_cmd_preview)
 
     p = sub.add_parser(
         "bench",

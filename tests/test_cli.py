@@ -38,7 +38,7 @@ def test_help_process_under_one_second():
     assert elapsed < 1.0, f"--help took {elapsed:.2f} s"
 
 
-@pytest.mark.parametrize("command", ["bodies", "demo"])
+@pytest.mark.parametrize("command", ["bodies", "demo", "fit", "animate", "preview", "bench"])
 def test_every_command_has_help(command):
     result = _run(command, "--help")
     assert result.returncode == 0
@@ -59,13 +59,15 @@ def test_bodies_lists_the_built_in_bodies():
     assert "13380" in result.stdout
 
 
-def test_demo_runs_on_real_data_and_writes_outputs(tmp_path):
+def test_demo_runs_end_to_end_and_writes_outputs(tmp_path):
     result = _run("demo", "--out", str(tmp_path))
     assert result.returncode == 0, result.stderr
-    assert "416 muscles" in result.stdout
-    assert "316 frames at 120 fps" in result.stdout
     assert "muscle samples inside skin         100.00 %" in result.stdout
-    assert "tracked vs kinematic joint positions" in result.stdout
+    assert "animate (kinematic): 316 frames at 120 fps" in result.stdout
+    assert "usdview" in result.stdout and "Blender" in result.stdout
     assert (tmp_path / "john.fit.npz").stat().st_size > 1_000_000
-    assert (tmp_path / "john.xml").read_text().startswith("<mujoco")
-    assert (tmp_path / "john.skeleton.json").is_file()
+    assert (tmp_path / "john_walk.usdc").stat().st_size > 10_000_000
+    assert (tmp_path / "john_walk.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (tmp_path / "john_fit.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    again = _run("demo", "--out", str(tmp_path))  # the second run reuses the cached fit
+    assert again.returncode == 0 and "fit: cached" in again.stdout

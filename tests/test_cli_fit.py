@@ -84,5 +84,6 @@ def test_bad_parameter_and_output_folder(tmp_path):
     _expect_clean_failure(result, tmp_path, "fat_margin")
     result = _fit("--body", "nobody", "-o", tmp_path / "out.fit.npz")
     _expect_clean_failure(result, tmp_path, "nobody", "john")
-    result = _fit("--body", "john", "-o", tmp_path / "missing" / "out.fit.npz")
-    assert result.returncode == 2 and "does not exist" in result.stderr
+    (tmp_path / "file").write_text("")
+    result = _fit("--body", "john", "-o", tmp_path / "file" / "out.fit.npz")
+    assert result.returncode == 2 and "is not a folder" in result.stderr

@@ -1,9 +1,7 @@
-"""`anatomorph demo`: the most complete pipeline that exists, on the real built-in data.
+"""`anatomorph demo`: the built-in body `john` and the CMU walk, end to end, into out/demo/.
 
-Today: fit the generic model (MyoFullBody) inside the built-in body `john`, build its MuJoCo
-articulated body, retarget the CMU walk clip onto it and drive it in both modes. Warp
-deformation and USD export join when those stages land; until then the demo says so and prints
-only what it really computed.
+fit (or reuse the cached fit) -> MuJoCo body -> retargeted walk -> Warp deformation every
+frame -> USD stage -> contact sheet of the walk and a picture of the fit.
 """
 
 from __future__ import annotations
@@ -14,79 +12,60 @@ import time
 from pathlib import Path
 
 
-def _stage(title: str) -> float:
-    print(f"\n== {title}", flush=True)
-    return time.perf_counter()
-
-
-def _done(start: float) -> float:
-    seconds = time.perf_counter() - start
-    print(f"   ({seconds:.2f} s)")
-    return seconds
-
-
 def run(args: argparse.Namespace) -> int:
-    import numpy as np
+    from tqdm import tqdm
 
+    from exports.contact_sheet import contact_sheet, write_png
+    from exports.render import fit_picture, render_stage_frames
+    from fitting.criteria import format_criteria_table
+    from scenes.mocap import WALK
+    from sim.animate import animate
+    from sim.commands.animate import resolve_model
     from sim.commands.runtime import quiet_warp
 
     quiet_warp()
-    from fitting.criteria import format_criteria_table
-    from fitting.fit import fit_body
-    from scenes.body import builtin_body, save_skeleton_json
-    from scenes.mocap import WALK
-    from sim.articulated import articulated_from_fitted
-    from sim.drive import drive
-    from sim.retarget import load_motion
-
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    print("anatomorph demo: john + the CMU walk, as far as the pipeline goes today")
-    print("(fit -> MuJoCo body -> mocap drive; Warp deformation and USD export come next).")
+    start = time.perf_counter()
+    print("anatomorph demo: john (MakeHuman) + CMU walk (subject 7, trial 1) -> USD", flush=True)
 
-    t = _stage("fit: MyoFullBody (102 bones, 416 muscles) inside john (MakeHuman, CC0)")
-    body = builtin_body("john")
-    model = fit_body(body)
-    fit_path = model.save(out / "john.fit.npz")
-    save_skeleton_json(body, out / "john.skeleton.json")
-    seconds = model.metadata["stage_seconds"]
-    print("   stages: " + ", ".join(f"{k} {v:.2f} s" for k, v in seconds.items()))
+    model, how = resolve_model("john", out)
+    fit_s = time.perf_counter() - start
+    print(f"\nfit: {how} ({fit_s:.1f} s) -> {out / 'john.fit.npz'}")
     for line in format_criteria_table(model.metadata["criteria"]).splitlines():
         print("   " + line)
-    _done(t)
+    fit_png = fit_picture(model, out / "john_fit.png")
 
-    t = _stage("MuJoCo articulated body from the fitted skeleton")
-    art = articulated_from_fitted(model)
-    mjcf = art.save_mjcf(out / "john.xml")
-    print(
-        f"   {len(art.masses)} segments, mass {art.masses.sum():.1f} kg, "
-        f"{len(art.excluded_pairs)} excluded collision pairs -> {mjcf}"
-    )
-    _done(t)
+    stage = out / "john_walk.usdc"
+    bar = tqdm(desc="animate", unit="frame", file=sys.stderr, disable=None)
 
-    t = _stage(f"motion: {WALK.name} (CMU subject 7, trial 1) retargeted onto john")
-    motion = load_motion(WALK, model.skeleton, frames=(1, None))  # frame 0: converter T-pose
-    print(
-        f"   {len(motion.deltas)} frames at {motion.fps:.0f} fps, "
-        f"root scaled by {motion.scale:.3f} (leg-length ratio)"
-    )
-    _done(t)
+    def progress(done: int, total: int) -> None:
+        bar.total = total
+        bar.update(done - bar.n)
 
-    results = {}
-    for mode in ("kinematic", "tracked"):
-        t = _stage(f"drive: {mode}")
-        start = time.perf_counter()
-        results[mode] = drive(art, motion, mode=mode)
-        per_frame = (time.perf_counter() - start) / len(results[mode].positions) * 1000
-        print(f"   {per_frame:.3f} ms per mocap frame")
-        _done(t)
-    err = np.linalg.norm(results["tracked"].positions - results["kinematic"].positions, axis=2)
-    lowest = results["tracked"].positions[..., 2].min()
+    result = animate(model, WALK, stage, mode=args.mode, progress=progress)
+    bar.close()
+    s = result.seconds
     print(
-        f"\ntracked vs kinematic joint positions: mean {err.mean() * 1000:.1f} mm, "
-        f"max {err.max() * 1000:.1f} mm; lowest segment origin {lowest * 1000:.1f} mm"
+        f"\nanimate ({result.mode}): {result.frames} frames at {result.fps:.0f} fps; "
+        f"drive {s.get('drive', 0):.2f} s, setup {s.get('setup', 0):.2f} s, "
+        f"deform {s.get('deform', 0):.2f} s, write {s.get('write', 0):.2f} s "
+        f"({result.ms_per_frame:.1f} ms per frame)"
     )
-    print(f"\nWrote {fit_path}, {mjcf} (open it in MuJoCo's viewer: `python -m mujoco.viewer")
-    print(f"--mjcf {mjcf}`) and {out / 'john.skeleton.json'} (a template for your own skins).")
-    print("Not built yet: Warp deformation per frame and USD export.", file=sys.stderr)
+    first = result.first_frame
+    frames = [first + round(i * (result.frames - 1) / 5) for i in range(6)]
+    images = render_stage_frames(stage, frames, "side", 480, 360)
+    labels = [f"frame {f}  ({(f - first) / result.fps:.2f} s)" for f in frames]
+    sheet = write_png(
+        out / "john_walk.png", contact_sheet(images, labels, 3, title="john, CMU walk")
+    )
+    total = time.perf_counter() - start
+    print(f"\nwrote {stage} ({result.file_mb:.0f} MB), {sheet}, {fit_png}")
+    print(f"total {total:.1f} s")
+    print("\nopen the stage:")
+    print(f"  usdview {stage}                      (pip install usd-core ships no viewer;")
+    print("  usdview comes with OpenUSD builds and NVIDIA's usd tools)")
+    print("  Blender: File > Import > Universal Scene Description (.usd*), then press play")
+    print("  Omniverse / Houdini: open or reference the file; the timeline is the clip's")
+    print("  Hide /Body/Skin to see the muscles and bones move underneath.")
     return 0

@@ -19,8 +19,12 @@ def _writable_output(path: Path, suffix: str) -> Path:
     if path.suffix != suffix:
         raise InputError(f"{path}: expected a {suffix} file name")
     parent = path.parent if str(path.parent) else Path(".")
-    if not parent.is_dir():
-        raise InputError(f"{path}: folder {parent} does not exist")
+    if parent.exists() and not parent.is_dir():
+        raise InputError(f"{path}: {parent} is not a folder")
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{path}: cannot create folder {parent} ({exc.strerror})") from None
     if not os.access(parent, os.W_OK):
         raise InputError(f"{path}: folder {parent} is not writable")
     return path
@@ -75,6 +79,12 @@ def run(args: argparse.Namespace) -> int:
             mjcf = output.with_name(output.name[: -len(".fit.npz")] + ".xml")
         articulated_from_fitted(model).save_mjcf(mjcf)
     model.save(output)
+    picture = None
+    if not args.no_picture:
+        from exports.render import fit_picture
+
+        picture = output.with_name(output.name.removesuffix(".npz").removesuffix(".fit") + ".png")
+        fit_picture(model, picture)
     if report_path:
         _write_json_atomically(report_path, model.metadata)
     seconds = model.metadata["stage_seconds"]
@@ -83,9 +93,6 @@ def run(args: argparse.Namespace) -> int:
     print(f"total {time.perf_counter() - start:.2f} s")
     print(format_criteria_table(model.metadata["criteria"]))
     print(f"limits that stopped the slices: {model.metadata['limit_counts']}")
-    print(
-        f"wrote {output}"
-        + (f", {mjcf}" if mjcf else "")
-        + (f", {report_path}" if report_path else "")
-    )
+    written = [output, mjcf, picture, report_path]
+    print("wrote " + ", ".join(str(p) for p in written if p))
     return 0

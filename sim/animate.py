@@ -1,0 +1,191 @@
+"""Motion capture to USD, end to end: one function used by `anatomorph animate`, `demo` and
+sweeps.
+
+fitted model -> MuJoCo articulated body -> retargeted clip -> drive (kinematic or tracked)
+-> per frame: Warp deformation -> USD frame. Each frame's result is checked for NaN/inf before
+it is written; trouble raises `sim.drive.SimulationError` naming the frame and the part.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from scenes.errors import InputError
+
+
+@dataclass
+class AnimationResult:
+    """Summary of one run (JSON-ready via `as_dict`)."""
+
+    output: str
+    frames: int
+    first_frame: int
+    fps: float
+    mode: str
+    seconds: dict[str, float] = field(default_factory=dict)
+    file_mb: float = 0.0
+    sim_params: dict = field(default_factory=dict)
+
+    @property
+    def ms_per_frame(self) -> float:
+        loop = self.seconds.get("deform", 0.0) + self.seconds.get("write", 0.0)
+        return 1000.0 * loop / max(self.frames, 1)
+
+    def as_dict(self) -> dict:
+        out = asdict(self)
+        out["ms_per_frame"] = self.ms_per_frame
+        return out
+
+
+def parse_frames(text: str | None, n_frames: int) -> tuple[int, int]:
+    """'A:B' (either side may be empty) -> (a, b) within a clip of `n_frames`; InputError
+    otherwise."""
+    if not text:
+        return 0, n_frames
+    a_text, sep, b_text = text.partition(":")
+    try:
+        a = int(a_text) if a_text.strip() else 0
+        b = int(b_text) if sep and b_text.strip() else (n_frames if sep else a + 1)
+    except ValueError:
+        raise InputError(f"--frames {text!r}: expected A:B with whole numbers") from None
+    if not (0 <= a < b <= n_frames):
+        raise InputError(
+            f"--frames {text}: outside the clip, which has frames 0..{n_frames - 1} "
+            f"(A:B takes frames A to B-1)"
+        )
+    return a, b
+
+
+def segment_motion(transforms, rest_rotations: np.ndarray, rest_heads: np.ndarray):
+    """Rigid motion of every segment from its rest pose, from world body frames.
+
+    Returns rotations (F, J, 3, 3) and translations (F, J, 3) with p_world = R p_rest + t."""
+    m = transforms.skinning_matrices(rest_rotations, rest_heads)
+    return m[..., :3, :3], m[..., :3, 3]
+
+
+def _check_frame(state, frame: int, model) -> None:
+    for name, values, labels in (
+        ("skin", state.skin_points, None),
+        ("muscle slices", state.slice_axes, model.muscle_names),
+        ("muscle centres", state.slice_centres, model.muscle_names),
+    ):
+        bad = ~np.isfinite(values)
+        if bad.any():
+            from sim.drive import SimulationDiverged
+
+            where = np.argwhere(bad)[0]
+            part = (
+                f"{name} vertex {where[0]}" if labels is None else f"{name} of {labels[where[0]]}"
+            )
+            raise SimulationDiverged(f"frame {frame}: NaN or inf in the {part}", frame, part)
+
+
+def animate(
+    model,
+    motion_path: str | Path,
+    output: str | Path,
+    *,
+    mode: str = "kinematic",
+    frames: str | None = None,
+    sim_params=None,
+    mapping=None,
+    metadata: dict | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    device: str = "cpu",
+) -> AnimationResult:
+    """Play the BVH clip `motion_path` on the fitted `model` and write the USD stage `output`
+    (.usdc or .usda). `frames` is 'A:B' in clip frames; `progress(done, total)` per frame."""
+    from exports.usd_static import StageStatic
+    from exports.usd_writer import UsdAnimationWriter
+    from scenes.bvh import read_bvh
+    from sim.articulated import articulated_from_fitted
+    from sim.deformer import Deformer, SimParams
+    from sim.drive import drive
+    from sim.retarget import retarget
+
+    if mode not in ("kinematic", "tracked"):
+        raise InputError(f"--mode {mode!r}: expected kinematic or tracked")
+    params = (sim_params or SimParams()).validate()
+    seconds: dict[str, float] = {}
+    clock = time.perf_counter()
+
+    def lap(name: str) -> None:
+        nonlocal clock
+        now = time.perf_counter()
+        seconds[name] = seconds.get(name, 0.0) + now - clock
+        clock = now
+
+    clip = read_bvh(motion_path)
+    whole = retarget(clip, model.skeleton, mapping)
+    a, b = parse_frames(frames, clip.n_frames)
+    if frames is None and whole.rest_frame == 0 and clip.n_frames > 1:
+        a = 1  # frame 0 is the file's rest pose (CMU: the converter's T-pose), not motion
+    moved = whole.slice(a, b)
+    art = articulated_from_fitted(model)
+    transforms = drive(art, moved, mode=mode)
+    rotations, translations = segment_motion(transforms, art.rest_rotations, model.joint_heads)
+    lap("drive")
+
+    deformer = Deformer(model, params, device=device)
+    static = StageStatic.from_fitted(model, rest_rotations=art.rest_rotations)
+    lap("setup")
+    info = {
+        "anatomorph": _version(),
+        "motion": str(motion_path),
+        "frames": f"{a}:{b}",
+        "mode": mode,
+        "model": model.name,
+        "sim_params": asdict(params),
+        **(metadata or {}),
+    }
+    count = b - a
+    fps = clip.fps
+    if abs(fps - round(fps)) < 0.01:
+        fps = float(round(fps))  # CMU files store 0.0083333 s, meaning 120 fps
+    with UsdAnimationWriter(output, fps=fps, static=static, start_frame=a, metadata=info) as writer:
+        for i in range(count):
+            state = deformer.step(rotations[i], translations[i])
+            _check_frame(state, a + i, model)
+            lap("deform")
+            writer.write_frame(
+                a + i,
+                state.skin_points,
+                muscle_slices=(
+                    state.slice_centres,
+                    state.slice_axes,
+                    *static.muscle_ends(state.sites),
+                ),
+                segment_xforms=static.segment_xforms_from_motion(
+                    state.segment_rotations, state.segment_translations
+                ),
+            )
+            lap("write")
+            if progress:
+                progress(i + 1, count)
+    lap("write")
+    size = Path(output).stat().st_size / 1e6
+    return AnimationResult(
+        output=str(output),
+        frames=count,
+        first_frame=a,
+        fps=fps,
+        mode=mode,
+        seconds={k: round(v, 4) for k, v in seconds.items()},
+        file_mb=round(size, 2),
+        sim_params=asdict(params),
+    )
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("anatomorph")
+    except PackageNotFoundError:
+        return "unknown"

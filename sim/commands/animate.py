@@ -1,0 +1,125 @@
+"""`anatomorph animate`: play a BVH clip on a fitted model (or a built-in body, fitted first and
+cached next to the output) and write a USD stage."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+from scenes.errors import InputError
+
+
+def check_output(path: Path) -> Path:
+    """The output must end in .usdc or .usda and its folder must exist and be writable."""
+    if path.suffix not in (".usdc", ".usda", ".usd"):
+        raise InputError(f"{path}: expected a .usdc or .usda file name")
+    parent = path.parent if str(path.parent) else Path(".")
+    if parent.exists() and not parent.is_dir():
+        raise InputError(f"{path}: {parent} is not a folder")
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{path}: cannot create folder {parent} ({exc.strerror})") from None
+    if not os.access(parent, os.W_OK):
+        raise InputError(f"{path}: folder {parent} is not writable")
+    return path
+
+
+def resolve_model(spec: str, cache_dir: Path, progress=None):
+    """A FittedModel from a .npz path, or from a built-in body name (fitted with default
+    parameters and cached as CACHE_DIR/NAME.fit.npz; a cache from another version or other
+    parameters is refitted). Returns (model, how) with how in {"loaded", "cached", "fitted"}."""
+    from fitting.fit import FitParams, fit_body, fit_params_json
+    from fitting.fitted_model import load_fitted_model
+    from fitting.npz_io import ContainerError
+    from scenes.body import BUILTIN_BODIES, builtin_body
+
+    if spec.endswith(".npz"):
+        return load_fitted_model(spec), "loaded"
+    if spec not in BUILTIN_BODIES:
+        raise InputError(
+            f"{spec!r} is neither a fitted model (.npz) nor a built-in body "
+            f"({', '.join(BUILTIN_BODIES)})"
+        )
+    cache = cache_dir / f"{spec}.fit.npz"
+    wanted = fit_params_json(FitParams())
+    if cache.is_file():
+        try:
+            model = load_fitted_model(cache)
+            if model.metadata.get("fit_params") == wanted and model.name == spec:
+                return model, "cached"
+        except ContainerError:
+            pass
+    model = fit_body(builtin_body(spec), FitParams(), progress=progress)
+    model.save(cache)
+    return model, "fitted"
+
+
+def run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from sim.animate import animate
+    from sim.commands.runtime import quiet_warp
+    from sim.commands.settings import apply_settings, parse_assignments
+    from sim.deformer import SimParams
+
+    output = check_output(Path(args.output))
+    params = apply_settings(SimParams(), parse_assignments(args.set))
+    motion = Path(args.motion)
+    if not motion.is_file():
+        raise InputError(f"{motion}: no such BVH file")
+    quiet_warp()
+    start = time.perf_counter()
+    model, how = resolve_model(args.model, output.parent if str(output.parent) else Path("."))
+    fit_seconds = time.perf_counter() - start
+    bar = tqdm(desc="animate", unit="frame", file=sys.stderr, disable=None)
+
+    def progress(done: int, total: int) -> None:
+        bar.total = total
+        bar.update(done - bar.n)
+
+    result = animate(
+        model,
+        motion,
+        output,
+        mode=args.mode,
+        frames=args.frames,
+        sim_params=params,
+        mapping=args.mapping,
+        metadata={"fit": args.model, "fit_source": how},
+        progress=progress,
+    )
+    bar.close()
+    wall = time.perf_counter() - start
+    s = result.seconds
+    print(
+        f"wrote {output} ({result.file_mb:.1f} MB): {result.frames} frames from frame "
+        f"{result.first_frame} at {result.fps:.0f} fps, mode {result.mode}"
+    )
+    print(
+        f"model {model.name} ({how}, {fit_seconds:.2f} s); drive {s.get('drive', 0):.2f} s, "
+        f"setup {s.get('setup', 0):.2f} s, deform {s.get('deform', 0):.2f} s, "
+        f"write {s.get('write', 0):.2f} s; {result.ms_per_frame:.2f} ms per frame; "
+        f"wall {wall:.2f} s"
+    )
+    crit = model.metadata.get("criteria", {})
+    if crit:
+        inside = crit["bone_vertices_in_skin"]["fraction"] * 100
+        print(
+            f"fit: muscle samples inside skin "
+            f"{crit['muscle_samples_in_skin']['fraction'] * 100:.2f} %, bone vertices inside "
+            f"{inside:.2f} %"
+        )
+    if args.summary_json:
+        from scenes.atomic import write_text_atomic
+
+        write_text_atomic(args.summary_json, json.dumps(result.as_dict(), indent=1) + "\n")
+    print(
+        f"open it: usdview {output} | Blender: File > Import > Universal Scene Description | "
+        "Omniverse: open the file"
+    )
+    return 0

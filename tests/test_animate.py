@@ -1,0 +1,139 @@
+"""Motion capture to USD end to end (`sim.animate`, `anatomorph animate`) on john and the walk."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from fitting.fit import fit_body
+from scenes.body import builtin_body
+from scenes.mocap import WALK
+from sim.animate import animate, segment_motion
+
+FRAMES = "1:25"
+
+
+@pytest.fixture(scope="module")
+def john(tmp_path_factory):
+    model = fit_body(builtin_body("john"))
+    path = model.save(tmp_path_factory.mktemp("fit") / "john.fit.npz")
+    return model, path
+
+
+@pytest.fixture(scope="module")
+def stage(john, tmp_path_factory):
+    model, _ = john
+    out = tmp_path_factory.mktemp("usd") / "walk.usdc"
+    result = animate(model, WALK, out, frames=FRAMES)
+    return out, result
+
+
+def test_stage_has_the_clips_frames_and_time_codes(stage):
+    from pxr import Usd
+
+    path, result = stage
+    st = Usd.Stage.Open(str(path))
+    assert result.frames == 24
+    assert st.GetStartTimeCode() == 1 and st.GetEndTimeCode() == 24
+    assert st.GetTimeCodesPerSecond() == 120 and st.GetFramesPerSecond() == 120
+    points = st.GetPrimAtPath("/Body/Skin").GetAttribute("points")
+    assert points.GetTimeSamples() == [float(f) for f in range(1, 25)]
+
+
+def test_skin_points_equal_the_deformer_bit_for_bit(john, stage):
+    from pxr import Usd, UsdGeom
+
+    from scenes.bvh import read_bvh
+    from sim.articulated import articulated_from_fitted
+    from sim.deformer import Deformer
+    from sim.drive import drive
+    from sim.retarget import retarget
+
+    model, _ = john
+    path, _ = stage
+    art = articulated_from_fitted(model)
+    moved = retarget(read_bvh(WALK), model.skeleton).slice(1, 25)
+    rot, trans = segment_motion(drive(art, moved), art.rest_rotations, model.joint_heads)
+    deformer = Deformer(model)
+    expected = {}
+    for i in range(24):
+        state = deformer.step(rot[i], trans[i])
+        if i + 1 in (1, 12, 24):
+            expected[i + 1] = np.asarray(state.skin_points, dtype=np.float32)
+    st = Usd.Stage.Open(str(path))
+    mesh = UsdGeom.Mesh(st.GetPrimAtPath("/Body/Skin"))
+    for frame, points in expected.items():
+        written = np.asarray(mesh.GetPointsAttr().Get(frame), dtype=np.float32)
+        assert written.tobytes() == points.tobytes(), frame
+        lo, hi = np.asarray(mesh.GetExtentAttr().Get(frame))
+        assert np.all(written >= lo) and np.all(written <= hi)
+
+
+def test_skeleton_and_validation(john, stage):
+    from pxr import Usd, UsdSkel
+
+    from exports.usd_validate import validate_stage
+
+    model, _ = john
+    path, _ = stage
+    st = Usd.Stage.Open(str(path))
+    skeleton = UsdSkel.Skeleton(st.GetPrimAtPath("/Body/Skeleton"))
+    joints = [str(j).rsplit("/", 1)[-1] for j in skeleton.GetJointsAttr().Get()]
+    assert joints == list(model.joint_names)
+    assert validate_stage(path) == []
+
+
+def test_interrupted_export_leaves_previous_file(john, tmp_path):
+    model, _ = john
+    out = tmp_path / "walk.usdc"
+    out.write_bytes(b"previous")
+
+    def stop(done, total):
+        if done == 3:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        animate(model, WALK, out, frames="1:10", progress=stop)
+    assert out.read_bytes() == b"previous"
+    assert [p.name for p in tmp_path.iterdir()] == ["walk.usdc"]
+
+
+def _animate_cli(*args):
+    return subprocess.run(
+        [sys.executable, "-m", "sim.cli", "animate", *map(str, args)],
+        capture_output=True,
+        text=True,
+    )
+
+
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [
+        (["nobody", "--motion", WALK], ["nobody", "john"]),
+        (["FIT", "--motion", "missing.bvh"], ["missing.bvh"]),
+        (["FIT", "--motion", "BROKEN"], ["broken.bvh:"]),
+        (["FIT", "--motion", WALK, "--frames", "300:400"], ["--frames", "0..316"]),
+        (["FIT", "--motion", WALK, "--set", "stiffness=2"], ["unknown parameter"]),
+        (["FIT", "--motion", WALK, "--set", "iterations=-1"], ["iterations"]),
+    ],
+)
+def test_bad_input_gives_one_error_line(john, tmp_path, args, words):
+    _, fit_path = john
+    broken = tmp_path / "broken.bvh"
+    broken.write_text(WALK.read_text()[:3000])
+    args = [fit_path if a == "FIT" else broken if a == "BROKEN" else a for a in args]
+    result = _animate_cli(*args, "-o", tmp_path / "out.usdc")
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1, result.stderr
+    for word in words:
+        assert word in lines[0], lines[0]
+    assert not (tmp_path / "out.usdc").exists()
+
+
+def test_output_folder_that_is_a_file_is_refused(john, tmp_path):
+    _, fit_path = john
+    (tmp_path / "file").write_text("")
+    result = _animate_cli(fit_path, "--motion", WALK, "-o", tmp_path / "file" / "out.usdc")
+    assert result.returncode == 2 and "is not a folder" in result.stderr
