@@ -16,6 +16,7 @@ Stages, each timed and reported:
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -25,6 +26,7 @@ import numpy as np
 from scenes.errors import InputError
 
 MORPH_METHODS = ("direct", "iterative")
+STAGES = ("load", "scale", "resample", "morph", "criteria", "anchor")
 
 
 @dataclass(frozen=True)
@@ -179,6 +181,7 @@ def fit_body(
     `progress(stage_name)` is called as each stage starts. Stage times (seconds) and every
     criterion end up in `model.metadata`.
     """
+    from fitting.anchoring import compute_anchors
     from fitting.bone_fit import fit_bones_inside
     from fitting.criteria import fit_criteria
     from fitting.fitted_model import FittedModel
@@ -269,7 +272,7 @@ def fit_body(
         "macros": dict(body.macros),
     }
     sk = body.skeleton
-    return FittedModel(
+    model = FittedModel(
         name=body.name,
         source=body.source,
         joint_names=tuple(sk.names),
@@ -307,6 +310,11 @@ def fit_body(
         map_cross_scale=maps.cross_scale,
         metadata=metadata,
     )
+    stage("anchor")
+    anchors = compute_anchors(model, device=device)
+    done("anchor")
+    metadata["stage_seconds"] = {k: round(v, 4) for k, v in times.items()}
+    return dataclasses.replace(model, anchors=anchors)
 
 
 def fit_params_json(params: FitParams) -> dict:

@@ -21,7 +21,7 @@ from fitting.npz_io import load_container, save_container
 from scenes.skeleton import Skeleton
 
 FORMAT_NAME = "anatomorph-fitted-model"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: rest-time skin anchors and springs stored (paper §5)
 
 #: Names of the array fields, saved as npz members.
 _ARRAY_FIELDS = (
@@ -80,6 +80,8 @@ class FittedModel:
         pcsa_radii (M,) m; rest_lengths (M,) m along the fitted sites.
         map_*: the placement maps (see `fitting.scaling.SegmentMaps`).
         metadata: JSON-ready dict: fit parameters, criteria, timings, limit names, versions.
+        anchors: `fitting.anchoring.Anchors` (skin anchoring and springs, §5), or None for a
+            model built by hand; saved as the `anchor_*` arrays.
     """
 
     name: str
@@ -118,6 +120,7 @@ class FittedModel:
     map_axial_scale: np.ndarray
     map_cross_scale: np.ndarray
     metadata: dict[str, Any] = field(default_factory=dict)
+    anchors: Any = None
 
     @property
     def skeleton(self) -> Skeleton:
@@ -152,6 +155,8 @@ class FittedModel:
             "metadata": self.metadata,
         }
         arrays = {f: getattr(self, f) for f in _ARRAY_FIELDS}
+        if self.anchors is not None:
+            arrays.update(self.anchors.to_arrays())
         return save_container(
             path, format_name=FORMAT_NAME, version=FORMAT_VERSION, metadata=header, arrays=arrays
         )
@@ -172,10 +177,16 @@ def load_fitted_model(path: str | os.PathLike) -> FittedModel:
             "map_names",
         )
     }
+    anchors = None
+    if any(k.startswith("anchor_") for k in arrays):
+        from fitting.anchoring import Anchors
+
+        anchors = Anchors.from_arrays(arrays)
     return FittedModel(
         name=header["name"],
         source=header["source"],
         metadata=header["metadata"],
+        anchors=anchors,
         **tuples,
         **{f: arrays[f] for f in _ARRAY_FIELDS},
     )

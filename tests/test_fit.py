@@ -88,6 +88,8 @@ def test_round_trip_is_bit_identical(fits, tmp_path):
     for field in ("skin_vertices", "bone_vertices", "slice_axes", "slice_limits", "lbs_weights"):
         a, b = getattr(model, field), getattr(loaded, field)
         assert a.dtype == b.dtype and a.tobytes() == b.tobytes(), field
+    for key, array in model.anchors.to_arrays().items():
+        assert loaded.anchors.to_arrays()[key].tobytes() == array.tobytes(), key
     assert loaded.muscle_names == model.muscle_names
     assert loaded.metadata["criteria"] == model.metadata["criteria"]
     assert load_fitted_model(path).skin_faces.tobytes() == loaded.skin_faces.tobytes()

@@ -12,8 +12,6 @@ from pathlib import Path
 from scenes.atomic import write_text_atomic
 from scenes.errors import InputError
 
-STAGES = ("load", "scale", "resample", "morph", "criteria")
-
 
 def _writable_output(path: Path, suffix: str) -> Path:
     if path.suffix != suffix:
@@ -48,7 +46,7 @@ def load_body(args: argparse.Namespace):
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from fitting.fit import FitParams, fit_body
+    from fitting.fit import STAGES, FitParams, fit_body
     from sim.commands.runtime import quiet_warp
     from sim.commands.settings import apply_settings, parse_assignments
 
