@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint format clean
+.PHONY: demo test lint format pictures bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -19,6 +19,12 @@ test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	$(BIN)/python -m pytest -q
+
+pictures: $(STAMP)
+	$(BIN)/python -m exports.readme_pictures
+
+bench: $(STAMP)
+	$(BIN)/anatomorph bench all --json out/bench.json
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -1,0 +1,86 @@
+"""Make the README's pictures from the real demo: `python -m exports.readme_pictures`
+(or `make pictures`). Writes into exports/readme/:
+
+- fit.png: john's fitted model, front/side/back (skin translucent, muscles and bones);
+- walk.png: contact sheet of the CMU walk played on john (the demo's stage);
+- elbow.png: the skin at 120 deg of elbow flexion (between the bones), linear blend skinning
+  with MakeHuman's weights (usd-core) beside anatomorph, opaque skin, same camera;
+- sweep.png: copied from a sweep's plots when `--sweep DIR` is given.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+OUT = Path(__file__).parent / "readme"
+
+
+def elbow_comparison(model, path: Path) -> Path:
+    """LBS and anatomorph side by side at 120 deg elbow flexion (between the bones)."""
+    from exports.contact_sheet import contact_sheet, write_png
+    from exports.render import SceneMesh, frame_camera, prepare_scene, render
+    from sim.baselines import flexion_axis, lbs_points, pose_joint_rotation, rest_flexion
+    from sim.deformer import Deformer
+
+    skeleton = model.skeleton
+    joint = "LeftForeArm"
+    angle = np.radians(120.0) - rest_flexion(skeleton, joint)
+    rot, trans = pose_joint_rotation(skeleton, joint, flexion_axis(skeleton, joint), angle)
+    ours = Deformer(model).step(rot, trans).skin_points
+    lbs = lbs_points(model, rot, trans)
+    elbow = skeleton.heads[skeleton.index(joint)]
+    box = np.array([elbow - 0.13, elbow + 0.13])
+    images = []
+    for points in (lbs, ours):
+        skin = SceneMesh(np.asarray(points), model.skin_faces, (0.85, 0.72, 0.62), 1.0, "skin")
+        camera = frame_camera(box, "left", 480, 480, elevation_deg=0.0)
+        images.append(render(prepare_scene([skin]), camera).image)
+    sheet = contact_sheet(
+        images,
+        ["linear blend skinning (usd-core, MakeHuman weights)", "anatomorph"],
+        2,
+        title="left elbow at 120 deg: joint collapse",
+    )
+    return write_png(path, sheet)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default=str(OUT), help="folder for the pictures")
+    parser.add_argument("--sweep", help="a sweep output folder whose plots to copy")
+    args = parser.parse_args(argv)
+    from exports.contact_sheet import contact_sheet, write_png
+    from exports.render import fit_picture, render_stage_frames
+    from scenes.mocap import WALK
+    from sim.animate import animate
+    from sim.commands.animate import resolve_model
+    from sim.commands.runtime import quiet_warp
+
+    quiet_warp()
+    out = Path(args.out)
+    work = Path("out/readme")
+    work.mkdir(parents=True, exist_ok=True)
+    model, _ = resolve_model("john", work)
+    fit_picture(model, out / "fit.png")
+    stage = work / "john_walk.usdc"
+    result = animate(model, WALK, stage)
+    first = result.first_frame
+    frames = [first + round(i * (result.frames - 1) / 5) for i in range(6)]
+    images = render_stage_frames(stage, frames, "side", 480, 360)
+    labels = [f"frame {f}  ({(f - first) / result.fps:.2f} s)" for f in frames]
+    write_png(out / "walk.png", contact_sheet(images, labels, 3, title="john, CMU walk"))
+    elbow_comparison(model, out / "elbow.png")
+    if args.sweep:
+        plots = sorted(Path(args.sweep, "plots").glob("*strain*.png"))
+        if plots:
+            shutil.copyfile(plots[0], out / "sweep.png")
+    print(f"wrote pictures to {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
