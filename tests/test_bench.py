@@ -74,10 +74,13 @@ def test_bench_fit_reports_stages_and_morph_speedup():
     rows = {r["name"]: r for r in fit["rows"]}
     whole = rows["whole fit (direct)"]
     assert (whole["target"], whole["op"], whole["paper"]) == (10_000.0, "<=", "~8 min")
-    speedup = rows["morph speed-up iterative/direct"]
+    speedup = rows["morph speed-up iterative/direct, methods"]
     assert (speedup["unit"], speedup["target"], speedup["op"]) == ("x", 20.0, ">=")
+    only = rows["morph method only (direct)"]["median"], rows["morph method only (iterative)"]
+    assert speedup["median"] == pytest.approx(only[1]["median"] / only[0], rel=1e-12)
+    stage = rows["morph speed-up, whole stage incl. shared set-up"]
     morph = rows["morph (direct)"]["median"], rows["morph (iterative, paper's method)"]["median"]
-    assert speedup["median"] == pytest.approx(morph[1] / morph[0], rel=1e-12)
+    assert stage["median"] == pytest.approx(morph[1] / morph[0], rel=1e-12)
     assert rows["scale (+ bones inside skin)"]["paper_ms"] == 60_000.0
     assert rows["resample"]["paper"] == "~3 min"
     details = fit["details"]

@@ -211,11 +211,13 @@ def _bench_fit(ctx: BenchContext, _module) -> dict:
             ctx.fitted = model
     whole: dict[str, list[float]] = {m: [] for m in methods}
     stages: dict[str, list[dict[str, float]]] = {m: [] for m in methods}
+    method_only: dict[str, list[float]] = {m: [] for m in methods}
     for _ in range(ctx.repeats):
         for method in methods:
             seconds, model = one(method)
             whole[method].append(seconds)
             stages[method].append(dict(model.metadata["stage_seconds"]))
+            method_only[method].append(model.metadata["morph"]["morph_s"])
 
     def med_ms(samples) -> float:
         return 1e3 * statistics.median(samples)
@@ -242,8 +244,17 @@ def _bench_fit(ctx: BenchContext, _module) -> dict:
         )
     )
     rows.append(row("whole fit (iterative)", "ms", med_ms(whole["iterative"])))
-    speedup = morph["iterative"] / morph["direct"] if morph["direct"] > 0 else math.inf
-    rows.append(row("morph speed-up iterative/direct", "x", speedup, MORPH_SPEEDUP_TARGET, ">="))
+    # The morph stage = shared set-up (bone BVH, centre relocation; identical for both methods)
+    # + the method itself. The target compares the methods; the stage ratio is shown too.
+    only = {m: med_ms(method_only[m]) for m in methods}
+    rows.append(row("morph method only (direct)", "ms", only["direct"]))
+    rows.append(row("morph method only (iterative)", "ms", only["iterative"]))
+    speedup = only["iterative"] / only["direct"] if only["direct"] > 0 else math.inf
+    rows.append(
+        row("morph speed-up iterative/direct, methods", "x", speedup, MORPH_SPEEDUP_TARGET, ">=")
+    )
+    stage_speedup = morph["iterative"] / morph["direct"] if morph["direct"] > 0 else math.inf
+    rows.append(row("morph speed-up, whole stage incl. shared set-up", "x", stage_speedup))
     fitted = ctx.fitted
     details = {
         "body": ctx.body,
