@@ -5,28 +5,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 from pathlib import Path
 
 from scenes.errors import InputError
-
-
-def check_output(path: Path) -> Path:
-    """The output must end in .usdc or .usda and its folder must exist and be writable."""
-    if path.suffix not in (".usdc", ".usda", ".usd"):
-        raise InputError(f"{path}: expected a .usdc or .usda file name")
-    parent = path.parent if str(path.parent) else Path(".")
-    if parent.exists() and not parent.is_dir():
-        raise InputError(f"{path}: {parent} is not a folder")
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise InputError(f"{path}: cannot create folder {parent} ({exc.strerror})") from None
-    if not os.access(parent, os.W_OK):
-        raise InputError(f"{path}: folder {parent} is not writable")
-    return path
+from sim.commands.outputs import check_output
 
 
 def resolve_model(spec: str, cache_dir: Path, progress=None):
@@ -67,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
     from sim.commands.settings import apply_settings, parse_assignments
     from sim.deformer import SimParams
 
-    output = check_output(Path(args.output))
+    output = check_output(args.output, (".usdc", ".usda"))
     params = apply_settings(SimParams(), parse_assignments(args.set))
     motion = Path(args.motion)
     if not motion.is_file():

@@ -4,28 +4,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 from pathlib import Path
 
 from scenes.atomic import write_text_atomic
 from scenes.errors import InputError
-
-
-def _writable_output(path: Path, suffix: str) -> Path:
-    if path.suffix != suffix:
-        raise InputError(f"{path}: expected a {suffix} file name")
-    parent = path.parent if str(path.parent) else Path(".")
-    if parent.exists() and not parent.is_dir():
-        raise InputError(f"{path}: {parent} is not a folder")
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise InputError(f"{path}: cannot create folder {parent} ({exc.strerror})") from None
-    if not os.access(parent, os.W_OK):
-        raise InputError(f"{path}: folder {parent} is not writable")
-    return path
+from sim.commands.outputs import check_output
 
 
 def _write_json_atomically(path: Path, payload: dict) -> None:
@@ -50,8 +35,8 @@ def run(args: argparse.Namespace) -> int:
     from sim.commands.runtime import quiet_warp
     from sim.commands.settings import apply_settings, parse_assignments
 
-    output = _writable_output(Path(args.output), ".npz")
-    report_path = _writable_output(Path(args.report), ".json") if args.report else None
+    output = check_output(args.output, (".npz",))
+    report_path = check_output(args.report, (".json",)) if args.report else None
     params = apply_settings(FitParams(), parse_assignments(args.set))
     quiet_warp()
     start = time.perf_counter()
