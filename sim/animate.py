@@ -97,10 +97,12 @@ def animate(
     mapping=None,
     metadata: dict | None = None,
     progress: Callable[[int, int], None] | None = None,
+    normals: str | None = None,
     device: str = "cpu",
 ) -> AnimationResult:
     """Play the BVH clip `motion_path` on the fitted `model` and write the USD stage `output`
-    (.usdc or .usda). `frames` is 'A:B' in clip frames; `progress(done, total)` per frame."""
+    (.usdc or .usda). `frames` is 'A:B' in clip frames; `progress(done, total)` per frame;
+    `normals`: None (viewers compute them), "static" or "per_frame" (see exports.usd_writer)."""
     from exports.usd_static import StageStatic
     from exports.usd_writer import UsdAnimationWriter
     from scenes.bvh import read_bvh

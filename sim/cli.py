@@ -158,6 +158,13 @@ def build_parser() -> argparse.ArgumentParser:
         "iterations (10), bulge_gain (1.0), damping (0.1), inertia (0.0), ...",
     )
     p.add_argument("--mapping", help="JSON joint-name map for BVHs with other joint names")
+    p.add_argument(
+        "--normals",
+        choices=["none", "static", "per_frame"],
+        default="none",
+        help="skin normals in the stage: none (viewers compute them from each frame, the "
+        "default), static (rest normals once) or per_frame (authored every frame)",
+    )
     p.add_argument("--summary-json", help="also write the run summary as JSON here")
     p.add_argument(
         "--gif",

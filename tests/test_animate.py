@@ -137,3 +137,30 @@ def test_output_folder_that_is_a_file_is_refused(john, tmp_path):
     (tmp_path / "file").write_text("")
     result = _animate_cli(fit_path, "--motion", WALK, "-o", tmp_path / "file" / "out.usdc")
     assert result.returncode == 2 and "is not a folder" in result.stderr
+
+
+def test_cli_writes_gif_and_per_frame_normals(john, tmp_path):
+    from PIL import Image
+    from pxr import Usd, UsdGeom
+
+    _, fit_path = john
+    out, gif = tmp_path / "run.usdc", tmp_path / "run.gif"
+    result = _animate_cli(
+        fit_path,
+        "--motion",
+        WALK,
+        "-o",
+        out,
+        "--frames",
+        "1:7",
+        "--normals",
+        "per_frame",
+        "--gif",
+        gif,
+    )
+    assert result.returncode == 0, result.stderr
+    with Image.open(gif) as image:
+        assert image.n_frames == 6
+    stage = Usd.Stage.Open(str(out))
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/Body/Skin"))
+    assert len(mesh.GetNormalsAttr().GetTimeSamples()) == 6

@@ -69,5 +69,8 @@ def test_demo_runs_end_to_end_and_writes_outputs(tmp_path):
     assert (tmp_path / "john_walk.usdc").stat().st_size > 10_000_000
     assert (tmp_path / "john_walk.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert (tmp_path / "john_fit.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    from exports.usd_validate import validate_stage
+
+    assert validate_stage(tmp_path / "john_walk.usdc") == []
     again = _run("demo", "--out", str(tmp_path))  # the second run reuses the cached fit
     assert again.returncode == 0 and "fit: cached" in again.stdout

@@ -76,6 +76,7 @@ def run(args: argparse.Namespace) -> int:
         mapping=args.mapping,
         metadata={"fit": args.model, "fit_source": how},
         progress=progress,
+        normals=None if args.normals == "none" else args.normals,
     )
     bar.close()
     wall = time.perf_counter() - start
@@ -102,8 +103,24 @@ def run(args: argparse.Namespace) -> int:
         from scenes.atomic import write_text_atomic
 
         write_text_atomic(args.summary_json, json.dumps(result.as_dict(), indent=1) + "\n")
+    if args.gif:
+        write_gif(output, Path(args.gif), result.first_frame, result.frames, result.fps)
     print(
         f"open it: usdview {output} | Blender: File > Import > Universal Scene Description | "
         "Omniverse: open the file"
     )
     return 0
+
+
+def write_gif(stage: Path, path: Path, first: int, count: int, fps: float, pictures: int = 24):
+    """Render about `pictures` evenly spaced frames of `stage` into an animation at `path`
+    (GIF; MP4 when imageio-ffmpeg is installed and the name ends in .mp4)."""
+    from exports.contact_sheet import write_animation
+    from exports.render import render_stage_frames
+
+    step = max(1, count // pictures)
+    frames = list(range(first, first + count, step))
+    images = render_stage_frames(stage, frames, "side", 480, 360)
+    written = write_animation(path, images, fps / step)
+    print(f"wrote {written} ({len(frames)} pictures at {fps / step:.3g} per second)")
+    return written
