@@ -150,7 +150,9 @@ def animate(
     fps = clip.fps
     if abs(fps - round(fps)) < 0.01:
         fps = float(round(fps))  # CMU files store 0.0083333 s, meaning 120 fps
-    with UsdAnimationWriter(output, fps=fps, static=static, start_frame=a, metadata=info) as writer:
+    with UsdAnimationWriter(
+        output, fps=fps, static=static, start_frame=a, metadata=info, normals=normals
+    ) as writer:
         for i in range(count):
             state = deformer.step(rotations[i], translations[i])
             _check_frame(state, a + i, model)
