@@ -40,6 +40,12 @@ def _cmd_preview(args: argparse.Namespace) -> int:
     return preview.run(args)
 
 
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from sim.commands import sweep
+
+    return sweep.run(args)
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from sim.commands import bench
 
@@ -210,6 +216,42 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--fps", type=float, help="animation speed (default: the clip's)")
     p.set_defaults(func=_cmd_preview)
+
+    p = sub.add_parser(
+        "sweep",
+        help="run a clip over a grid of simulation parameters; metrics, plots, LBS/DQS beside",
+        description=(
+            "Run the same clip with every combination of the given simulation parameter values "
+            "(Cartesian product) in parallel worker processes, or on a Dask cluster. Each run's "
+            "deformation metrics go to OUT/results.csv and .json, with linear blend and "
+            "dual-quaternion skinning (usd-core, MakeHuman weights) on the same motion as "
+            "reference rows; plots of each metric against each varied parameter go to "
+            "OUT/plots/. Finished runs are kept in OUT/runs/: running the same command again "
+            "only computes what is missing. A failing run is recorded with its error."
+        ),
+    )
+    source = p.add_mutually_exclusive_group(required=True)
+    source.add_argument("--body", help="a built-in body (fitted once, cached in OUT)")
+    source.add_argument("--fit", help="a fitted model (.fit.npz)")
+    p.add_argument("--motion", required=True, help="the BVH clip")
+    p.add_argument(
+        "--set",
+        action="append",
+        metavar="NAME=V1,V2,...",
+        help="values of a simulation parameter to sweep, repeatable "
+        "(e.g. --set edge_stiffness=0.1,1,10 --set iterations=5,20)",
+    )
+    p.add_argument("-o", "--output", required=True, help="sweep folder")
+    p.add_argument("--workers", type=int, help="worker processes (default: min(2, CPUs))")
+    p.add_argument("--frames", metavar="A:B", help="clip frames A to B-1 (default: whole clip)")
+    p.add_argument("--mode", choices=["kinematic", "tracked"], default="kinematic")
+    p.add_argument("--usd", action="store_true", help="also write a USD stage per run")
+    p.add_argument(
+        "--cluster",
+        metavar="ADDRESS",
+        help="hand the runs to a running Dask scheduler (e.g. tcp://127.0.0.1:8786)",
+    )
+    p.set_defaults(func=_cmd_sweep)
 
     p = sub.add_parser(
         "bench",

@@ -1,0 +1,415 @@
+"""The Python API: load a fit, drive a clip once, deform it with any `SimParams`, get the metrics
+(and the LBS/DQS baselines, and whole sweeps) without the command line.
+
+Example::
+
+    from sim.api import SimParams, load_fit, prepare_clip, run_clip, sweep
+
+    model = load_fit("john.fit.npz")        # or load_fit("john"): fit a built-in body
+    result = run_clip(model, "walk.bvh", SimParams(edge_stiffness=1.0), frames="1:61")
+    print(result.metrics["strain_rms"], result.seconds, result.skin_points.shape)  # (60, V, 3)
+
+    clip = prepare_clip(model, "walk.bvh", frames="1:61")   # drive once, anchor once
+    for k in (0.1, 1.0, 10.0):
+        run = clip.run(SimParams(edge_stiffness=k), keep_points=False)
+        print(k, run.metrics["strain_rms"], run.metrics["jitter_ratio"])
+    print("LBS", clip.baseline("lbs").metrics["strain_rms"])
+
+    if __name__ == "__main__":  # worker processes are spawned: a script needs this guard
+        done = sweep("john.fit.npz", "walk.bvh", {"edge_stiffness": [0.1, 1, 10],
+                     "iterations": [5, 20]}, output="sweep/", frames="1:61", workers=2)
+        print(done.results_csv, [row["status"] for row in done.rows])
+        print(done.row(edge_stiffness=1.0, iterations=20)["metrics"]["strain_rms"])
+
+Metric keys and their formulas, units and signs: `sim.metrics.run_metrics`. A clip's segment
+motions (`DrivenClip`) are computed once per `prepare_clip` (`drive_clip`); the skin anchors
+come with the fit (`model_anchors` computes them for an older fit file without them).
+Points are metres in the canonical frame (Z up, facing -Y); times are seconds.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from scenes.errors import InputError
+from sim.deformer import SimParams
+
+__all__ = [
+    "BASELINE_METHODS",
+    "Clip",
+    "DrivenClip",
+    "RunResult",
+    "SimParams",
+    "clip_metrics",
+    "deform_clip",
+    "drive_clip",
+    "load_fit",
+    "model_anchors",
+    "prepare_clip",
+    "resolve_frames",
+    "run_clip",
+    "skin_clip",
+    "sweep",
+]
+
+#: Baseline names -> `sim.baselines` skinning methods (usd-core `UsdSkel.SkinPoints`).
+BASELINE_METHODS = {"lbs": "linear", "dqs": "dual_quaternion"}
+
+
+def load_fit(fit: str | os.PathLike, cache_dir: str | os.PathLike | None = None):
+    """A `FittedModel`: a .fit.npz file is loaded; a built-in body name (`anatomorph bodies`)
+    is fitted with default parameters, and cached as CACHE_DIR/NAME.fit.npz when `cache_dir`
+    is given (`sim.commands.animate.resolve_model`)."""
+    from fitting.fit import fit_body
+    from fitting.fitted_model import load_fitted_model
+    from scenes.body import BUILTIN_BODIES, builtin_body
+
+    spec = str(fit)
+    if spec.endswith(".npz"):
+        if not Path(spec).is_file():
+            raise InputError(f"{spec}: no such fitted model file")
+        return load_fitted_model(spec)
+    if cache_dir is not None:
+        from sim.commands.animate import resolve_model
+
+        Path(cache_dir).mkdir(parents=True, exist_ok=True)
+        return resolve_model(spec, Path(cache_dir))[0]
+    if spec not in BUILTIN_BODIES:
+        raise InputError(
+            f"{spec!r} is neither a fitted model (.npz) nor a built-in body "
+            f"({', '.join(BUILTIN_BODIES)})"
+        )
+    return fit_body(builtin_body(spec))
+
+
+def resolve_frames(motion, frames: str | tuple[int, int] | None) -> tuple[int, int]:
+    """Clip frames [a, b) of a `sim.retarget.RetargetedMotion` as `sim.animate.animate` plays
+    them: 'A:B' text or a pair; None = the whole clip, from frame 1 when frame 0 is the file's
+    rest pose (CMU: the converter's T-pose)."""
+    from sim.animate import parse_frames
+
+    n = motion.n_frames
+    if isinstance(frames, tuple | list):
+        a, b = int(frames[0]), int(frames[1])
+        if not 0 <= a < b <= n:
+            raise InputError(f"frames {a}:{b}: outside the clip, which has frames 0..{n - 1}")
+        return a, b
+    a, b = parse_frames(frames, n)
+    if frames is None and motion.rest_frame == 0 and n > 1:
+        a = 1
+    return a, b
+
+
+@dataclass(frozen=True, eq=False)
+class DrivenClip:
+    """A clip driven once on a fitted model: what every run of a sweep deforms.
+
+    Attributes:
+        rotations: (F, J, 3, 3), translations: (F, J, 3) segment motions from rest (metres):
+            a rest point p of segment j is at R p + t.
+        rest_rotations: (J, 3, 3) the segments' rest body frames (for USD bone transforms).
+        first_frame: clip frame of row 0.  fps: frames per second.  mode: the drive mode.
+    """
+
+    rotations: np.ndarray
+    translations: np.ndarray
+    rest_rotations: np.ndarray
+    first_frame: int
+    fps: float
+    mode: str
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.rotations)
+
+
+def drive_clip(model, moved, mode: str = "kinematic", first_frame: int = 0) -> DrivenClip:
+    """Drive the retargeted clip slice `moved` on `model` (`sim.drive.drive`) and return the
+    segment motions (`sim.animate.segment_motion`)."""
+    from sim.animate import segment_motion
+    from sim.articulated import articulated_from_fitted
+    from sim.drive import drive
+
+    art = articulated_from_fitted(model)
+    transforms = drive(art, moved, mode=mode)
+    rot, trans = segment_motion(transforms, art.rest_rotations, model.joint_heads)
+    fps = float(moved.fps)
+    if abs(fps - round(fps)) < 0.01:
+        fps = float(round(fps))  # CMU files store 0.0083333 s, meaning 120 fps
+    return DrivenClip(
+        rotations=np.ascontiguousarray(rot, dtype=np.float64),
+        translations=np.ascontiguousarray(trans, dtype=np.float64),
+        rest_rotations=np.asarray(art.rest_rotations, dtype=np.float64),
+        first_frame=int(first_frame),
+        fps=fps,
+        mode=mode,
+    )
+
+
+def model_anchors(model, device: str = "cpu"):
+    """The model's skin anchors: `model.anchors` (stored in the fit file), or for a model
+    without them `fitting.anchoring.compute_anchors(model)` (seconds)."""
+    from fitting.anchoring import compute_anchors
+
+    carried = getattr(model, "anchors", None)
+    return carried if carried is not None else compute_anchors(model, device=device)
+
+
+def _check_finite(points: np.ndarray, frame: int, what: str) -> None:
+    bad = ~np.isfinite(points)
+    if bad.any():
+        from sim.drive import SimulationDiverged
+
+        vertex = int(np.argwhere(bad)[0][0])
+        part = f"{what} vertex {vertex}"
+        raise SimulationDiverged(f"frame {frame}: NaN or inf in the {part}", frame, part)
+
+
+def deform_clip(
+    model,
+    anchors,
+    clip: DrivenClip,
+    params,
+    *,
+    usd: str | os.PathLike | None = None,
+    usd_metadata: dict | None = None,
+    device: str = "cpu",
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Deform every frame of `clip` with SimParams `params`.
+
+    Returns:
+        skin points (F, V, 3) float32 (m), anchored points before relaxation (F, V, 3) float32,
+        and the wall time of each `Deformer.step` (F,) in seconds. A NaN or inf skin raises
+        `sim.drive.SimulationDiverged` naming the clip frame. With `usd`, the frames are also
+        written to that USD stage (nothing is left there on failure).
+    """
+    import contextlib
+
+    from sim.deformer import Deformer
+
+    deformer = Deformer(model, params, device=device, anchors=anchors)
+    count, n_vertices = clip.n_frames, len(model.skin_vertices)
+    points = np.empty((count, n_vertices, 3), dtype=np.float32)
+    anchored = np.empty_like(points)
+    seconds = np.empty(count)
+    with contextlib.ExitStack() as stack:
+        writer = static = None
+        if usd is not None:
+            from exports.usd_static import StageStatic
+            from exports.usd_writer import UsdAnimationWriter
+
+            static = StageStatic.from_fitted(model, rest_rotations=clip.rest_rotations)
+            writer = stack.enter_context(
+                UsdAnimationWriter(
+                    usd,
+                    fps=clip.fps,
+                    static=static,
+                    start_frame=clip.first_frame,
+                    metadata=usd_metadata,
+                )
+            )
+        for i in range(count):
+            start = time.perf_counter()
+            state = deformer.step(clip.rotations[i], clip.translations[i])
+            seconds[i] = time.perf_counter() - start
+            _check_finite(state.skin_points, clip.first_frame + i, "skin")
+            points[i] = state.skin_points
+            anchored[i] = state.anchored_points
+            if writer is not None:
+                writer.write_frame(
+                    clip.first_frame + i,
+                    state.skin_points,
+                    muscle_slices=(
+                        state.slice_centres,
+                        state.slice_axes,
+                        *static.muscle_ends(state.sites),
+                    ),
+                    segment_xforms=static.segment_xforms_from_motion(
+                        state.segment_rotations, state.segment_translations
+                    ),
+                )
+    return points, anchored, seconds
+
+
+def skin_clip(model, clip: DrivenClip, method: str = "lbs") -> tuple[np.ndarray, np.ndarray]:
+    """The `clip` skinned by usd-core with the model's `cmu_mb` weights (`sim.baselines`):
+    method "lbs" (linear) or "dqs" (dual quaternion). Returns points (F, V, 3) float64 (m) and
+    the wall time of each frame (F,) in seconds."""
+    from sim.baselines import UsdSkinner
+
+    if method not in BASELINE_METHODS:
+        raise ValueError(f"method must be one of {', '.join(BASELINE_METHODS)}, got {method!r}")
+    skinner = UsdSkinner(
+        model.skin_vertices, model.lbs_indices, model.lbs_weights, BASELINE_METHODS[method]
+    )
+    points = np.empty((clip.n_frames, len(model.skin_vertices), 3))
+    seconds = np.empty(clip.n_frames)
+    for i in range(clip.n_frames):
+        start = time.perf_counter()
+        points[i] = skinner.skin(clip.rotations[i], clip.translations[i])
+        seconds[i] = time.perf_counter() - start
+    return points, seconds
+
+
+def clip_metrics(model, clip: DrivenClip, points, anchored=None, frame_seconds=None, device="cpu"):
+    """`sim.metrics.run_metrics` of a clip's skin points (F, V, 3) on `model` (a dict of
+    floats)."""
+    from sim.metrics import run_metrics
+
+    return run_metrics(
+        points,
+        model.skin_vertices,
+        model.skin_faces,
+        model.skeleton,
+        clip.rotations,
+        clip.translations,
+        model.lbs_indices,
+        model.lbs_weights,
+        anchored=anchored,
+        frame_seconds=frame_seconds,
+        device=device,
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class RunResult:
+    """One run on one clip.
+
+    Attributes:
+        metrics: `sim.metrics.run_metrics` (flat dict of floats).
+        seconds: wall time of the deformation (or skinning) of all frames, s.
+        frame_seconds: (F,) wall time of each frame, s.
+        skin_points: (F, V, 3) float32 (ours) or float64 (baselines) metres, or None.
+        method: "anatomorph", "lbs" or "dqs".  params: the SimParams (None for a baseline).
+        frames: clip frames [a, b).
+    """
+
+    metrics: dict
+    seconds: float
+    frame_seconds: np.ndarray
+    skin_points: np.ndarray | None
+    method: str
+    params: SimParams | None
+    frames: tuple[int, int]
+
+
+@dataclass(frozen=True, eq=False)
+class Clip:
+    """A fitted model with one motion clip driven on it, ready to deform (`prepare_clip`).
+
+    Attributes:
+        model: the FittedModel.  driven: the `DrivenClip`.  anchors: the model's Anchors.
+        frames: clip frames [a, b).  device: Warp device.
+    """
+
+    model: object
+    driven: DrivenClip
+    anchors: object
+    frames: tuple[int, int]
+    device: str = "cpu"
+
+    def run(
+        self,
+        params: SimParams | None = None,
+        *,
+        keep_points: bool = True,
+        usd: str | os.PathLike | None = None,
+    ) -> RunResult:
+        """Deform every frame with `params` (default SimParams()), optionally writing the USD
+        stage `usd`, and score it. Raises `sim.drive.SimulationDiverged` on a NaN skin."""
+        params = (params or SimParams()).validate()
+        start = time.perf_counter()
+        points, anchored, secs = deform_clip(
+            self.model,
+            self.anchors,
+            self.driven,
+            params,
+            usd=usd,
+            usd_metadata={
+                "sim_params": asdict(params),
+                "frames": f"{self.frames[0]}:{self.frames[1]}",
+            },
+            device=self.device,
+        )
+        seconds = time.perf_counter() - start
+        metrics = clip_metrics(self.model, self.driven, points, anchored, secs, self.device)
+        return RunResult(
+            metrics,
+            seconds,
+            secs,
+            points if keep_points else None,
+            "anatomorph",
+            params,
+            self.frames,
+        )
+
+    def baseline(self, method: str = "lbs", *, keep_points: bool = True) -> RunResult:
+        """The same motion skinned by usd-core: "lbs" (linear) or "dqs" (dual quaternion)."""
+        start = time.perf_counter()
+        points, secs = skin_clip(self.model, self.driven, method)
+        seconds = time.perf_counter() - start
+        metrics = clip_metrics(self.model, self.driven, points, None, secs, self.device)
+        return RunResult(
+            metrics, seconds, secs, points if keep_points else None, method, None, self.frames
+        )
+
+
+def prepare_clip(
+    model,
+    motion_path: str | os.PathLike,
+    *,
+    frames: str | tuple[int, int] | None = None,
+    mode: str = "kinematic",
+    anchors=None,
+    mapping=None,
+    device: str = "cpu",
+) -> Clip:
+    """Read and retarget the BVH clip onto `model`, drive it once (`mode` "kinematic" or
+    "tracked") over `frames` ('A:B' or (a, b); None: the whole clip without its rest frame),
+    and anchor the skin once (`anchors`, default `model_anchors(model)`)."""
+    from scenes.bvh import read_bvh
+    from sim.commands.runtime import quiet_warp
+    from sim.retarget import retarget
+
+    if mode not in ("kinematic", "tracked"):
+        raise InputError(f"--mode {mode!r}: expected kinematic or tracked")
+    if not Path(motion_path).is_file():
+        raise InputError(f"{motion_path}: no such BVH file")
+    quiet_warp()
+    whole = retarget(read_bvh(motion_path), model.skeleton, mapping)
+    a, b = resolve_frames(whole, frames)
+    driven = drive_clip(model, whole.slice(a, b), mode, first_frame=a)
+    anchors = anchors if anchors is not None else model_anchors(model)
+    return Clip(model, driven, anchors, (a, b), device)
+
+
+def run_clip(
+    model,
+    motion_path: str | os.PathLike,
+    params: SimParams | None = None,
+    *,
+    frames: str | tuple[int, int] | None = None,
+    mode: str = "kinematic",
+    keep_points: bool = True,
+    usd: str | os.PathLike | None = None,
+    anchors=None,
+    device: str = "cpu",
+) -> RunResult:
+    """One run: `prepare_clip(model, motion_path, ...)` then `Clip.run(params)`."""
+    clip = prepare_clip(
+        model, motion_path, frames=frames, mode=mode, anchors=anchors, device=device
+    )
+    return clip.run(params, keep_points=keep_points, usd=usd)
+
+
+def sweep(fit, motion, settings=None, *, output, **kwargs):
+    """A parameter sweep (`sim.sweep.run_sweep`): `settings` = {SimParams name: values};
+    returns a `sim.sweep.SweepResult` (rows, results_csv, results_json, plots, ...)."""
+    from sim.sweep import run_sweep
+
+    return run_sweep(fit, motion, settings, output=output, **kwargs)

@@ -1,0 +1,71 @@
+"""`anatomorph sweep`: run the Cartesian product of `--set name=v1,v2,...` SimParams values on one
+fitted body and one clip, beside the LBS/DQS baselines (`sim.sweep`), and print a summary."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from scenes.errors import InputError
+
+
+def run(args: argparse.Namespace) -> int:
+    """Arguments: body (built-in body name) or fit (a .fit.npz), motion, set (list of
+    "name=v1,v2"), output (folder), workers, frames ("A:B"), mode, usd (bool), cluster
+    (Dask scheduler address)."""
+    from tqdm import tqdm
+
+    from sim.commands.runtime import quiet_warp
+    from sim.sweep import parse_grid, run_sweep, summary_table
+
+    body, fit = getattr(args, "body", None), getattr(args, "fit", None)
+    if bool(body) == bool(fit):
+        raise InputError("give either --body NAME or --fit FILE.fit.npz (exactly one)")
+    if fit and not str(fit).endswith(".npz"):
+        raise InputError(f"--fit {fit}: expected a .fit.npz file written by `anatomorph fit`")
+    output = Path(args.output)
+    grid = parse_grid(getattr(args, "set", None))
+    quiet_warp()
+    bar = tqdm(desc="sweep", unit="run", file=sys.stderr, disable=None)
+
+    def progress(done: int, total: int) -> None:
+        bar.total = total
+        bar.update(done - bar.n)
+
+    start = time.perf_counter()
+    try:
+        result = run_sweep(
+            fit or body,
+            args.motion,
+            grid,
+            output=output,
+            frames=getattr(args, "frames", None),
+            mode=getattr(args, "mode", None) or "kinematic",
+            workers=getattr(args, "workers", None),
+            usd=bool(getattr(args, "usd", False)),
+            cluster=getattr(args, "cluster", None),
+            progress=progress,
+        )
+    finally:
+        bar.close()
+    plan = result.plan
+    n_failed = len(result.failed)
+    print(
+        f"sweep of {len(plan.runs) - 2} settings + LBS/DQS on {plan.model_name}, "
+        f"{plan.motion_path.name} frames {plan.frames_text} ({plan.mode}): "
+        f"{len(result.computed)} computed, {len(result.skipped)} already done, "
+        f"{n_failed} failed; {time.perf_counter() - start:.1f} s"
+    )
+    print(summary_table(result.rows))
+    print(f"wrote {result.results_csv}, {result.results_json}", end="")
+    print(f" and {len(result.plots)} plots in {output / 'plots'}" if result.plots else "")
+    if result.lost:
+        print(
+            f"{len(result.lost)} runs were lost to a dying worker and not recorded; run the same "
+            "command again to retry them",
+            file=sys.stderr,
+        )
+        return 1
+    return 0

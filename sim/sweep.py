@@ -1,0 +1,905 @@
+"""Parameter sweeps: the Cartesian product of `SimParams` values on one fitted model and one clip,
+run in worker processes (or on a Dask cluster), with the LBS/DQS baselines beside every table.
+
+One sweep, `run_sweep(fit, motion, grid, output=OUT)`:
+
+1. **Plan.** `grid` maps SimParams names to lists of values (`parse_grid` reads the CLI's
+   `--set name=v1,v2`; each value is converted and validated by `sim.commands.settings`, so a
+   bad value stops the sweep before any work). Every run, and the two baselines, get a key: the
+   first 16 hex digits of the SHA-256 of (method, the run's full SimParams, the fit file's
+   SHA-256, the motion file's SHA-256, frames A:B, drive mode, anatomorph version).
+2. **Skip what is done.** A run is done when OUT/runs/KEY.json holds its finished record
+   (status ok or failed; written atomically by this process as soon as the run's result
+   arrives). Killing a sweep and running the same command again therefore computes only the
+   missing runs. A run that raised is recorded as failed with its error and is not retried;
+   a run lost to a dying worker process is reported but not recorded, so a re-run retries it.
+3. **Drive once.** The clip is retargeted and driven (kinematic or tracked) once in this
+   process; the segment motions (F, J, 3, 3) / (F, J, 3) and the fit file's path go to every
+   worker in a `RunContext`. Each worker loads the FittedModel (with its skin anchors) once
+   (the pool's initializer), not per run (a model without stored anchors gets them computed
+   once here and sent along).
+4. **Runs.** Ours: a fresh `sim.deformer.Deformer` with the run's SimParams steps every frame
+   (per-frame wall time measured around `Deformer.step`; a NaN or inf skin raises
+   `SimulationDiverged` and fails the run); optional USD per run in OUT/usd/. Baselines: the
+   same segment motions skinned with the `cmu_mb` weights by usd-core (`sim.baselines`,
+   linear and dual quaternion). All runs are scored by `sim.metrics.run_metrics`.
+5. **Tables and plots.** OUT/results.csv and OUT/results.json (one row per run and per
+   baseline: key, method, status, error, parameters, metrics, seconds) and OUT/plots/*.png
+   (`sim.plots`).
+
+Workers: `concurrent.futures.ProcessPoolExecutor` with the "spawn" start method (this process
+has Warp and MuJoCo loaded; forking a process with their threads is unsafe); `workers=1` runs in
+this process.
+
+`cluster=ADDRESS` hands the same runs to an existing Dask distributed scheduler
+(`distributed.Client(ADDRESS)`, `client.map`, `as_completed`). Dask rather than Ray: it is pure
+pip (already a dependency, no separate runtime or object store to install and run), its
+futures have ProcessPoolExecutor semantics (the local and the cluster path share one loop), and
+`distributed.LocalCluster` gives CI a real scheduler with worker processes on the loopback
+interface. The context is scattered to the workers once (the fit file travels as bytes, so the
+workers need not see this machine's files; they need anatomorph installed), each worker process
+keeps its loaded model between runs, and the results come back to this process, which writes
+the records. Use workers with one thread each (runs inside one worker process are serialised).
+With `usd=True` the workers write the stages to OUT/usd/, which they must be able to reach.
+
+Tables hold NaN where a metric is undefined (e.g. no anchor residual for LBS): "nan" in the
+CSV, null in the JSON.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import hashlib
+import io
+import itertools
+import json
+import math
+import os
+import re
+import socket
+import threading
+import time
+import traceback
+import uuid
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from scenes.errors import InputError
+from sim.api import (
+    BASELINE_METHODS,
+    DrivenClip,
+    clip_metrics,
+    deform_clip,
+    drive_clip,
+    model_anchors,
+    resolve_frames,
+    skin_clip,
+)
+
+#: Name and version of the run records and results.json.
+FORMAT_NAME = "anatomorph-sweep"
+FORMAT_VERSION = 1
+#: Methods of a sweep's rows: ours, then the usd-core baselines.
+METHOD_OURS = "anatomorph"
+BASELINES = tuple(BASELINE_METHODS)
+STATUS_OK = "ok"
+STATUS_FAILED = "failed"
+#: Hex digits of a run key.
+KEY_LENGTH = 16
+MODES = ("kinematic", "tracked")
+
+
+# --- grid -------------------------------------------------------------------------------------
+
+
+def parse_grid(items: Sequence[str] | None) -> dict[str, list[str]]:
+    """The CLI's `--set name=v1,v2,...` items as {name: [text values]} (in the order given).
+
+    The NAME=VALUE split is `sim.commands.settings.parse_assignments`'s; the value is then
+    split at commas. InputError for an item without '=', an empty value list or a name given
+    twice.
+    """
+    from sim.commands.settings import parse_assignments
+
+    grid: dict[str, list[str]] = {}
+    for item in items or ():
+        ((name, text),) = parse_assignments([item]).items()
+        values = [v.strip() for v in text.split(",") if v.strip()]
+        if not values:
+            raise InputError(f"--set {item!r}: expected NAME=V1,V2,... with at least one value")
+        if name in grid:
+            raise InputError(f"--set {name}: given twice; list all its values in one --set")
+        grid[name] = values
+    return grid
+
+
+def expand_grid(base, grid: Mapping[str, Sequence]) -> tuple[dict[str, list], list]:
+    """Converted values and the Cartesian product of a grid over the dataclass `base`
+    (e.g. `SimParams()`).
+
+    Args:
+        base: parameter dataclass with `validate()`; fields not in `grid` keep its values.
+        grid: {field name: values}; a value is text (converted to the field's type as
+            `--set name=value` does, `sim.commands.settings.apply_settings`) or already of the
+            field's type. Repeated values are kept once.
+
+    Returns:
+        (varied, params): varied = {name: [typed values]} in the grid's order, params = the
+        validated dataclasses of every combination, the last name varying fastest.
+
+    Raises:
+        InputError: unknown name (the known ones listed), a value of the wrong type or out of
+            range (the field's `validate` message), a field that cannot be swept (dicts).
+    """
+    import typing
+
+    from sim.commands.settings import apply_settings
+
+    hints = typing.get_type_hints(type(base))
+    varied: dict[str, list] = {}
+    for name, values in grid.items():
+        kind = hints.get(name)
+        if kind is not None and typing.get_origin(kind) is dict:
+            raise InputError(f"--set {name}: a dictionary parameter cannot be swept")
+        typed: list = []
+        for value in values:
+            # Typed values go through their text too, so 1 and "1" give the same float 1.0
+            # (and the same run key).
+            text = value if isinstance(value, str) else str(value)
+            converted = getattr(apply_settings(base, {name: text}), name)
+            if converted not in typed:
+                typed.append(converted)
+        if not typed:
+            raise InputError(f"--set {name}: no values")
+        varied[name] = typed
+    names = list(varied)
+    params = [
+        dataclasses.replace(base, **dict(zip(names, combo, strict=True))).validate()
+        for combo in itertools.product(*(varied[n] for n in names))
+    ]
+    return varied, params
+
+
+# --- keys and hashes ----------------------------------------------------------------------------
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    """Hex SHA-256 of a file's bytes."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def anatomorph_version() -> str:
+    """The installed anatomorph version, or "unknown"."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("anatomorph")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+def run_key(
+    method: str,
+    params: Mapping | None,
+    fit_sha256: str,
+    motion_sha256: str,
+    frames: tuple[int, int],
+    mode: str,
+    version: str,
+) -> str:
+    """KEY_LENGTH hex digits of SHA-256 over the canonical JSON of everything a run's result
+    depends on (`params`: the full SimParams as a dict, None for a baseline)."""
+    text = json.dumps(
+        {
+            "method": method,
+            "params": None if params is None else dict(params),
+            "fit": fit_sha256,
+            "motion": motion_sha256,
+            "frames": [int(frames[0]), int(frames[1])],
+            "mode": mode,
+            "anatomorph": version,
+        },
+        sort_keys=True,
+        separators=(",", ":"),
+    )
+    return hashlib.sha256(text.encode()).hexdigest()[:KEY_LENGTH]
+
+
+# --- plan ---------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of a sweep.
+
+    Attributes:
+        key: `run_key`.  method: METHOD_OURS or a BASELINES name ("lbs", "dqs").
+        varied: {name: value} of the varied parameters (empty for a baseline).
+        params: the full SimParams as a dict (None for a baseline).
+        usd: path of the run's USD stage to write, or None.
+    """
+
+    key: str
+    method: str
+    varied: dict
+    params: dict | None
+    usd: str | None = None
+
+    @property
+    def label(self) -> str:
+        if self.method != METHOD_OURS:
+            return self.method.upper()
+        return ", ".join(f"{k}={_fmt(v)}" for k, v in self.varied.items()) or "defaults"
+
+
+@dataclass(frozen=True)
+class SweepPlan:
+    """Everything about a sweep that is known before any run (see `plan_sweep`)."""
+
+    output: Path
+    fit_path: Path
+    fit_sha256: str
+    motion_path: Path
+    motion_sha256: str
+    frames: tuple[int, int]
+    mode: str
+    version: str
+    base_params: dict
+    varied: dict[str, list]
+    runs: tuple[RunSpec, ...]
+    model_name: str
+
+    @property
+    def frames_text(self) -> str:
+        return f"{self.frames[0]}:{self.frames[1]}"
+
+    def run_path(self, key: str) -> Path:
+        return self.output / "runs" / f"{key}.json"
+
+
+def _fmt(value) -> str:
+    if isinstance(value, float):
+        return f"{value:g}"
+    return str(value)
+
+
+def _slug(varied: Mapping) -> str:
+    text = "_".join(f"{k}-{_fmt(v)}" for k, v in varied.items()) or "defaults"
+    return re.sub(r"[^A-Za-z0-9.+-]+", "_", text)[:80]
+
+
+def _load_model(fit: str | os.PathLike, cache_dir: Path):
+    """(model, fit file path): a .npz is loaded; a built-in body name is fitted once and
+    cached as CACHE/NAME.fit.npz (`sim.commands.animate.resolve_model`)."""
+    from sim.commands.animate import resolve_model
+
+    spec = str(fit)
+    if spec.endswith(".npz"):
+        if not Path(spec).is_file():
+            raise InputError(f"{spec}: no such fitted model file")
+        model, _ = resolve_model(spec, cache_dir)
+        return model, Path(spec)
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    model, _ = resolve_model(spec, cache_dir)
+    return model, cache_dir / f"{spec}.fit.npz"
+
+
+def plan_sweep(
+    fit: str | os.PathLike,
+    motion: str | os.PathLike,
+    grid: Mapping[str, Sequence] | None,
+    *,
+    output: str | os.PathLike,
+    base_params=None,
+    frames: str | tuple[int, int] | None = None,
+    mode: str = "kinematic",
+    usd: bool = False,
+    cache_dir: str | os.PathLike | None = None,
+):
+    """The sweep's runs and keys. Returns (plan, model, retargeted clip slice).
+
+    Args: as `run_sweep`.
+    """
+    from scenes.bvh import read_bvh
+    from sim.deformer import SimParams
+    from sim.retarget import retarget
+
+    if mode not in MODES:
+        raise InputError(f"--mode {mode!r}: expected kinematic or tracked")
+    output = Path(output)
+    if output.exists() and not output.is_dir():
+        raise InputError(f"{output}: exists and is not a folder")
+    motion_path = Path(motion)
+    if not motion_path.is_file():
+        raise InputError(f"{motion_path}: no such BVH file")
+    base = (base_params or SimParams()).validate()
+    varied, combos = expand_grid(base, grid or {})
+    cache = Path(cache_dir) if cache_dir is not None else output / "cache"
+    model, fit_path = _load_model(fit, cache)
+    whole = retarget(read_bvh(motion_path), model.skeleton)
+    a, b = resolve_frames(whole, frames)
+    fit_sha, motion_sha = file_sha256(fit_path), file_sha256(motion_path)
+    version = anatomorph_version()
+
+    def key(method, params):
+        return run_key(method, params, fit_sha, motion_sha, (a, b), mode, version)
+
+    runs = [RunSpec(key(name, None), name, {}, None) for name in BASELINES]
+    for params in combos:
+        p = dataclasses.asdict(params)
+        k = key(METHOD_OURS, p)
+        chosen = {n: p[n] for n in varied}
+        stage = str(output / "usd" / f"{_slug(chosen)}-{k}.usdc") if usd else None
+        runs.append(RunSpec(k, METHOD_OURS, chosen, p, stage))
+    plan = SweepPlan(
+        output=output,
+        fit_path=fit_path,
+        fit_sha256=fit_sha,
+        motion_path=motion_path,
+        motion_sha256=motion_sha,
+        frames=(a, b),
+        mode=mode,
+        version=version,
+        base_params=dataclasses.asdict(base),
+        varied=varied,
+        runs=tuple(runs),
+        model_name=model.name,
+    )
+    return plan, model, whole.slice(a, b)
+
+
+# --- one run ------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class RunContext:
+    """What a worker needs for every run of a sweep (picklable plain data).
+
+    Attributes:
+        token: identifies the context (fit, motion, frames, mode).
+        fit_path: the .fit.npz on this machine; fit_bytes: its content (cluster workers).
+        anchors: `Anchors.to_arrays()`, or None when the fit file carries its anchors.
+        clip: the `DrivenClip`.
+        usd_metadata: JSON-ready dict stored in each run's USD stage.
+    """
+
+    token: str
+    fit_path: str
+    anchors: dict | None
+    clip: DrivenClip
+    usd_metadata: dict
+    fit_bytes: bytes | None = None
+    device: str = "cpu"
+
+
+@dataclass(eq=False)
+class LoadedContext:
+    """A `RunContext` with its model and anchors loaded (one per worker process)."""
+
+    context: RunContext
+    model: object
+    anchors: object
+
+
+def load_context(context: RunContext) -> LoadedContext:
+    """Load the FittedModel (from fit_bytes when given, else fit_path) and the anchors."""
+    import tempfile
+
+    from fitting.anchoring import Anchors
+    from fitting.fitted_model import load_fitted_model
+    from sim.commands.runtime import quiet_warp
+
+    quiet_warp()
+    if context.fit_bytes is not None:
+        with tempfile.TemporaryDirectory(prefix="anatomorph-fit-") as tmp:
+            path = Path(tmp) / "model.fit.npz"
+            path.write_bytes(context.fit_bytes)
+            model = load_fitted_model(path)
+    else:
+        model = load_fitted_model(context.fit_path)
+    if context.anchors is None:
+        return LoadedContext(context, model, model_anchors(model))
+    return LoadedContext(context, model, Anchors.from_arrays(context.anchors))
+
+
+def execute_run(spec: RunSpec, loaded: LoadedContext) -> dict:
+    """Run one `RunSpec` and return its outcome: {key, status, error, traceback, metrics,
+    seconds, usd, host, pid}. An exception of the run (not KeyboardInterrupt) is caught and
+    returned as status "failed" with "Type: message"."""
+    from sim.deformer import SimParams
+
+    ctx = loaded.context
+    start = time.perf_counter()
+    out = {"key": spec.key, "host": socket.gethostname(), "pid": os.getpid(), "usd": None}
+    try:
+        if spec.method == METHOD_OURS:
+            params = SimParams(**spec.params).validate()
+            points, anchored, secs = deform_clip(
+                loaded.model,
+                loaded.anchors,
+                ctx.clip,
+                params,
+                usd=spec.usd,
+                usd_metadata={**ctx.usd_metadata, "sim_params": spec.params, "run": spec.key},
+                device=ctx.device,
+            )
+            out["usd"] = spec.usd
+        else:
+            points, secs = skin_clip(loaded.model, ctx.clip, spec.method)
+            anchored = None
+        metrics = clip_metrics(loaded.model, ctx.clip, points, anchored, secs, ctx.device)
+        out.update(status=STATUS_OK, error=None, traceback=None, metrics=metrics)
+    except Exception as exc:
+        out.update(
+            status=STATUS_FAILED,
+            error=f"{type(exc).__name__}: {exc}",
+            traceback=traceback.format_exc(limit=-4),
+            metrics={},
+            usd=None,
+        )
+    out["seconds"] = time.perf_counter() - start
+    return out
+
+
+# Per worker process: the loaded context (set by the pool initializer or the first cluster task).
+_PROCESS: dict[str, LoadedContext] = {}
+_PROCESS_LOCK = threading.Lock()
+
+
+def _init_worker(context: RunContext) -> None:
+    _PROCESS.clear()
+    _PROCESS[context.token] = load_context(context)
+
+
+def _pool_task(spec: RunSpec) -> dict:
+    (loaded,) = _PROCESS.values()
+    return execute_run(spec, loaded)
+
+
+def _cluster_task(spec: RunSpec, context: RunContext) -> dict:
+    with _PROCESS_LOCK:
+        loaded = _PROCESS.get(context.token)
+        if loaded is None:
+            _PROCESS.clear()
+            loaded = _PROCESS[context.token] = load_context(context)
+        return execute_run(spec, loaded)
+
+
+# --- records ------------------------------------------------------------------------------------
+
+
+def _plain(value):
+    """JSON-ready copy: non-finite floats -> None, numpy scalars -> Python."""
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def make_record(plan: SweepPlan, spec: RunSpec, outcome: Mapping) -> dict:
+    """The finished record of one run (what OUT/runs/KEY.json holds)."""
+    return {
+        "format": FORMAT_NAME,
+        "format_version": FORMAT_VERSION,
+        "key": spec.key,
+        "method": spec.method,
+        "label": spec.label,
+        "varied": dict(spec.varied),
+        "params": spec.params,
+        "status": outcome["status"],
+        "error": outcome.get("error"),
+        "metrics": dict(outcome.get("metrics") or {}),
+        "seconds": float(outcome.get("seconds", math.nan)),
+        "usd": outcome.get("usd"),
+        "fit_sha256": plan.fit_sha256,
+        "motion_sha256": plan.motion_sha256,
+        "frames": plan.frames_text,
+        "mode": plan.mode,
+        "anatomorph": plan.version,
+        "host": outcome.get("host"),
+        "pid": outcome.get("pid"),
+        "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "traceback": outcome.get("traceback"),
+    }
+
+
+def write_record(path: Path, record: Mapping) -> None:
+    from scenes.atomic import write_text_atomic
+
+    write_text_atomic(path, json.dumps(_plain(record), indent=1) + "\n")
+
+
+def read_record(path: Path, key: str) -> dict | None:
+    """A finished record from OUT/runs/KEY.json, or None (missing, unreadable, another key or
+    format). Nulls in the metrics come back as NaN."""
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    if not (
+        isinstance(record, dict)
+        and record.get("format") == FORMAT_NAME
+        and record.get("format_version") == FORMAT_VERSION
+        and record.get("key") == key
+        and record.get("status") in (STATUS_OK, STATUS_FAILED)
+    ):
+        return None
+    record["metrics"] = {
+        k: math.nan if v is None else float(v) for k, v in (record.get("metrics") or {}).items()
+    }
+    return record
+
+
+def _is_done(plan: SweepPlan, spec: RunSpec) -> dict | None:
+    record = read_record(plan.run_path(spec.key), spec.key)
+    if record is None:
+        return None
+    if spec.usd and record["status"] == STATUS_OK:
+        if not (record.get("usd") and Path(record["usd"]).is_file()):
+            return None  # asked for a stage this finished run did not write
+    return record
+
+
+# --- the sweep ----------------------------------------------------------------------------------
+
+
+@dataclass
+class SweepResult:
+    """What `run_sweep` did.
+
+    Attributes:
+        plan: the `SweepPlan`.  rows: one record per run (baselines first), as in results.json.
+        computed: keys computed now (finished or failed).  skipped: keys already done.
+        lost: keys whose worker process died (not recorded; a re-run retries them).
+        results_csv, results_json: the tables.  plots: the PNGs.  seconds: wall time.
+    """
+
+    plan: SweepPlan
+    rows: list[dict]
+    computed: list[str] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+    lost: list[str] = field(default_factory=list)
+    results_csv: Path | None = None
+    results_json: Path | None = None
+    plots: list[Path] = field(default_factory=list)
+    seconds: float = 0.0
+
+    def row(self, **varied) -> dict:
+        """The row of our run with these varied values (or method="lbs"/"dqs")."""
+        method = varied.pop("method", METHOD_OURS)
+        for row in self.rows:
+            if row["method"] == method and all(
+                row["varied"].get(k) == v for k, v in varied.items()
+            ):
+                return row
+        raise KeyError(f"no run with method={method} {varied}")
+
+    @property
+    def failed(self) -> list[dict]:
+        return [r for r in self.rows if r["status"] != STATUS_OK]
+
+
+def default_workers() -> int:
+    return max(1, min(2, os.cpu_count() or 1))
+
+
+def run_sweep(
+    fit: str | os.PathLike,
+    motion: str | os.PathLike,
+    grid: Mapping[str, Sequence] | None = None,
+    *,
+    output: str | os.PathLike,
+    base_params=None,
+    frames: str | tuple[int, int] | None = None,
+    mode: str = "kinematic",
+    workers: int | None = None,
+    usd: bool = False,
+    cluster: str | None = None,
+    cache_dir: str | os.PathLike | None = None,
+    plots: bool = True,
+    progress: Callable[[int, int], None] | None = None,
+    on_record: Callable[[dict], None] | None = None,
+) -> SweepResult:
+    """Run a parameter sweep (module docstring) and write OUT/results.csv, OUT/results.json,
+    OUT/runs/KEY.json and OUT/plots/*.png.
+
+    Args:
+        fit: a .fit.npz file or a built-in body name (fitted once, cached in `cache_dir`).
+        motion: the BVH clip.
+        grid: {SimParams name: values} (text as on the CLI, or typed); None: one run with
+            `base_params`.
+        output: the sweep folder OUT.
+        base_params: SimParams for the names not in `grid` (default SimParams()).
+        frames: 'A:B' clip frames or (a, b); None: the whole clip (from frame 1 when frame 0
+            is the BVH's rest pose).
+        mode: "kinematic" or "tracked" drive (done once for all runs).
+        workers: worker processes (default min(2, CPUs)); 1 runs in this process.
+        usd: also write each run's USD stage to OUT/usd/.
+        cluster: address of a Dask distributed scheduler ("tcp://host:8786"); `workers` is
+            then ignored.
+        cache_dir: where fits of built-in bodies are cached (default OUT/cache).
+        plots: write the PNG plots.
+        progress: progress(done, total) over the runs to compute.
+        on_record: called with each finished record right after its file is written.
+
+    Returns:
+        SweepResult. Runs that fail are in its rows with status "failed" and their error;
+        bad arguments raise InputError before any run.
+    """
+    t0 = time.perf_counter()
+    if workers is not None and (not isinstance(workers, int) or workers < 1):
+        raise InputError(f"--workers {workers!r}: expected a whole number >= 1")
+    plan, model, moved = plan_sweep(
+        fit,
+        motion,
+        grid,
+        output=output,
+        base_params=base_params,
+        frames=frames,
+        mode=mode,
+        usd=usd,
+        cache_dir=cache_dir,
+    )
+    (plan.output / "runs").mkdir(parents=True, exist_ok=True)
+    records: dict[str, dict] = {}
+    pending: list[RunSpec] = []
+    for spec in plan.runs:
+        done = _is_done(plan, spec)
+        if done is None:
+            pending.append(spec)
+        else:
+            records[spec.key] = done
+    result = SweepResult(plan=plan, rows=[], skipped=list(records))
+    if pending:
+        context = _make_context(plan, model, moved, for_cluster=cluster is not None)
+
+        def finished(spec: RunSpec, outcome: dict) -> None:
+            record = make_record(plan, spec, outcome)
+            write_record(plan.run_path(spec.key), record)
+            records[spec.key] = read_record(plan.run_path(spec.key), spec.key) or record
+            result.computed.append(spec.key)
+            if on_record is not None:
+                on_record(records[spec.key])
+            if progress is not None:
+                progress(len(result.computed), len(pending))
+
+        if cluster is not None:
+            lost = _run_cluster(cluster, context, pending, finished)
+        else:
+            lost = _run_local(workers or default_workers(), context, pending, finished)
+        for spec, error in lost:
+            result.lost.append(spec.key)
+            records[spec.key] = make_record(
+                plan, spec, {"status": STATUS_FAILED, "error": error, "metrics": {}}
+            )
+    result.rows = [records[s.key] for s in plan.runs]
+    result.results_csv, result.results_json = write_tables(plan, result.rows)
+    if plots:
+        from sim.plots import plot_sweep
+
+        result.plots = plot_sweep(
+            result.rows,
+            plan.varied,
+            plan.output / "plots",
+            caption=(
+                f"{plan.model_name} · {plan.motion_path.name} frames {plan.frames_text} · "
+                f"{plan.mode}"
+            ),
+        )
+    result.seconds = time.perf_counter() - t0
+    return result
+
+
+def _make_context(plan: SweepPlan, model, moved, for_cluster: bool) -> RunContext:
+    from sim.commands.runtime import quiet_warp
+
+    quiet_warp()
+    clip = drive_clip(model, moved, plan.mode, first_frame=plan.frames[0])
+    carried = getattr(model, "anchors", None) is not None
+    anchors = None if carried else model_anchors(model).to_arrays()
+    token = hashlib.sha256(
+        f"{plan.fit_sha256}:{plan.motion_sha256}:{plan.frames_text}:{plan.mode}".encode()
+    ).hexdigest()[:KEY_LENGTH]
+    return RunContext(
+        token=token,
+        fit_path=str(plan.fit_path),
+        anchors=anchors,
+        clip=clip,
+        usd_metadata={
+            "anatomorph": plan.version,
+            "motion": str(plan.motion_path),
+            "frames": plan.frames_text,
+            "mode": plan.mode,
+            "model": plan.model_name,
+            "fit": str(plan.fit_path),
+            "sweep": str(plan.output),
+        },
+        fit_bytes=plan.fit_path.read_bytes() if for_cluster else None,
+    )
+
+
+def _run_local(
+    workers: int,
+    context: RunContext,
+    pending: list[RunSpec],
+    finished: Callable[[RunSpec, dict], None],
+) -> list[tuple[RunSpec, str]]:
+    """Run `pending` in this process (workers == 1) or a spawn ProcessPoolExecutor; returns the
+    runs lost to a dying worker process with the error text."""
+    if workers == 1:
+        loaded = load_context(context)
+        for spec in pending:
+            finished(spec, execute_run(spec, loaded))
+        return []
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures.process import BrokenProcessPool
+
+    lost: list[tuple[RunSpec, str]] = []
+    pool = ProcessPoolExecutor(
+        max_workers=min(workers, len(pending)),
+        mp_context=multiprocessing.get_context("spawn"),
+        initializer=_init_worker,
+        initargs=(context,),
+    )
+    try:
+        futures = {pool.submit(_pool_task, spec): spec for spec in pending}
+        for future in as_completed(futures):
+            spec = futures[future]
+            try:
+                outcome = future.result()
+            except BrokenProcessPool as exc:
+                lost.append((spec, f"worker process died ({exc}); re-run the sweep to retry"))
+                continue
+            finished(spec, outcome)
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
+    return lost
+
+
+def _run_cluster(
+    address: str,
+    context: RunContext,
+    pending: list[RunSpec],
+    finished: Callable[[RunSpec, dict], None],
+) -> list[tuple[RunSpec, str]]:
+    """The same runs on a Dask distributed scheduler at `address`."""
+    try:
+        from distributed import Client, as_completed
+    except ImportError:  # pragma: no cover - a project dependency
+        raise InputError("--cluster needs dask[distributed] installed") from None
+
+    try:
+        client = Client(address, timeout="20s")
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise InputError(f"--cluster {address}: cannot reach the Dask scheduler ({exc})") from None
+    lost: list[tuple[RunSpec, str]] = []
+    session = uuid.uuid4().hex[:8]
+    try:
+        shared = client.scatter(context, broadcast=True, hash=False)
+        futures = client.map(
+            _cluster_task,
+            pending,
+            context=shared,
+            key=[f"anatomorph-run-{s.key}-{session}" for s in pending],
+        )
+        by_key = {f.key: s for f, s in zip(futures, pending, strict=True)}
+        for future in as_completed(futures):
+            spec = by_key[future.key]
+            try:
+                outcome = future.result()
+            except Exception as exc:  # KilledWorker, lost connection: not the run's fault
+                lost.append((spec, f"cluster: {type(exc).__name__}: {exc}; re-run to retry"))
+                continue
+            finished(spec, outcome)
+            future.release()
+    finally:
+        client.close()
+    return lost
+
+
+# --- tables -------------------------------------------------------------------------------------
+
+
+def metric_names(rows: Iterable[Mapping]) -> list[str]:
+    """Metric keys over all rows, in first-seen order."""
+    names: dict[str, None] = {}
+    for row in rows:
+        names.update(dict.fromkeys(row.get("metrics") or {}))
+    return list(names)
+
+
+def _csv_value(value) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, float):
+        return repr(value) if math.isfinite(value) else ("nan" if math.isnan(value) else str(value))
+    return str(value)
+
+
+def write_tables(plan: SweepPlan, rows: list[dict]) -> tuple[Path, Path]:
+    """OUT/results.csv and OUT/results.json (atomic). CSV columns: key, method, label,
+    status, the varied parameters, the other SimParams fields, the metrics, seconds, usd,
+    error; baseline rows leave the parameters empty."""
+    from scenes.atomic import write_text_atomic
+
+    metrics = metric_names(rows)
+    varied = list(plan.varied)
+    others = [n for n in plan.base_params if n not in plan.varied]
+    header = ["key", "method", "label", "status", *varied, *others, *metrics, "seconds", "usd"]
+    header.append("error")
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(header)
+    for row in rows:
+        params = row.get("params") or {}
+        values = [row["key"], row["method"], row["label"], row["status"]]
+        values += [params.get(n) for n in varied + others]
+        values += [row["metrics"].get(m, math.nan) for m in metrics]
+        values += [row.get("seconds"), row.get("usd"), row.get("error")]
+        writer.writerow([_csv_value(v) for v in values])
+    csv_path = write_text_atomic(plan.output / "results.csv", buf.getvalue())
+    document = {
+        "format": FORMAT_NAME,
+        "format_version": FORMAT_VERSION,
+        "anatomorph": plan.version,
+        "model": plan.model_name,
+        "fit": str(plan.fit_path),
+        "fit_sha256": plan.fit_sha256,
+        "motion": str(plan.motion_path),
+        "motion_sha256": plan.motion_sha256,
+        "frames": plan.frames_text,
+        "mode": plan.mode,
+        "varied": plan.varied,
+        "base_params": plan.base_params,
+        "metrics": metrics,
+        "runs": [{k: v for k, v in row.items() if k != "traceback"} for row in rows],
+    }
+    json_path = write_text_atomic(
+        plan.output / "results.json", json.dumps(_plain(document), indent=1) + "\n"
+    )
+    return csv_path, json_path
+
+
+def summary_table(rows: Sequence[Mapping], metrics: Sequence[str] | None = None) -> str:
+    """A plain-text table of the rows (label, status, a few metrics) for the terminal."""
+    metrics = list(
+        metrics
+        or (
+            "volume_max_abs_dev",
+            "strain_rms",
+            "flipped_fraction",
+            "jitter_ratio",
+            "anchor_residual_rms",
+            "frame_median_ms",
+        )
+    )
+    head = ["run", "status", *metrics]
+    lines = [head]
+    for row in rows:
+        cells = [row["label"], row["status"]]
+        for m in metrics:
+            v = row["metrics"].get(m, math.nan)
+            cells.append("-" if not math.isfinite(v) else f"{v:.4g}")
+        lines.append(cells)
+    widths = [max(len(line[i]) for line in lines) for i in range(len(head))]
+    text = ["  ".join(c.ljust(w) for c, w in zip(line, widths, strict=True)) for line in lines]
+    for row in rows:
+        if row["status"] != STATUS_OK:
+            text.append(f"{row['label']}: {row.get('error')}")
+    return "\n".join(text)
