@@ -75,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     write_png(out / "walk.png", contact_sheet(images, labels, 3, title="john, CMU walk"))
     elbow_comparison(model, out / "elbow.png")
     if args.sweep:
-        plots = sorted(Path(args.sweep, "plots").glob("*strain*.png"))
+        plots = sorted(Path(args.sweep, "plots").glob("strain_rms-vs-edge_stiffness.png"))
         if plots:
             shutil.copyfile(plots[0], out / "sweep.png")
     print(f"wrote pictures to {out}")
