@@ -10,46 +10,15 @@ from collections.abc import Callable, Sequence
 from scenes.errors import InputError
 
 
-def _cmd_bodies(args: argparse.Namespace) -> int:
-    from sim.commands import bodies
+def _command(name: str) -> Callable[[argparse.Namespace], int]:
+    """`run(args)` of `sim.commands.NAME`, imported only when the command runs."""
 
-    return bodies.run(args)
+    def run(args: argparse.Namespace) -> int:
+        import importlib
 
+        return importlib.import_module(f"sim.commands.{name}").run(args)
 
-def _cmd_demo(args: argparse.Namespace) -> int:
-    from sim.commands import demo
-
-    return demo.run(args)
-
-
-def _cmd_fit(args: argparse.Namespace) -> int:
-    from sim.commands import fit
-
-    return fit.run(args)
-
-
-def _cmd_animate(args: argparse.Namespace) -> int:
-    from sim.commands import animate
-
-    return animate.run(args)
-
-
-def _cmd_preview(args: argparse.Namespace) -> int:
-    from sim.commands import preview
-
-    return preview.run(args)
-
-
-def _cmd_sweep(args: argparse.Namespace) -> int:
-    from sim.commands import sweep
-
-    return sweep.run(args)
-
-
-def _cmd_bench(args: argparse.Namespace) -> int:
-    from sim.commands import bench
-
-    return bench.run(args)
+    return run
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -73,7 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
         ),
     )
     p.add_argument("--json", action="store_true", help="print machine-readable JSON instead")
-    p.set_defaults(func=_cmd_bodies)
+    p.set_defaults(func=_command("bodies"))
 
     p = sub.add_parser(
         "demo",
@@ -92,7 +61,7 @@ def build_parser() -> argparse.ArgumentParser:
         default="kinematic",
         help="drive mode (default: kinematic)",
     )
-    p.set_defaults(func=_cmd_demo)
+    p.set_defaults(func=_command("demo"))
 
     p = sub.add_parser(
         "fit",
@@ -127,7 +96,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="do not render the front/side/back picture of the fit (NAME.png)",
     )
-    p.set_defaults(func=_cmd_fit)
+    p.set_defaults(func=_command("fit"))
 
     p = sub.add_parser(
         "animate",
@@ -178,7 +147,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="also render a short animation of the result (GIF; MP4 if imageio-ffmpeg is "
         "installed and PATH ends in .mp4)",
     )
-    p.set_defaults(func=_cmd_animate)
+    p.set_defaults(func=_command("animate"))
 
     p = sub.add_parser(
         "preview",
@@ -215,7 +184,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--fixed-camera", action="store_true", help="keep the camera still (default: follow)"
     )
     p.add_argument("--fps", type=float, help="animation speed (default: the clip's)")
-    p.set_defaults(func=_cmd_preview)
+    p.set_defaults(func=_command("preview"))
 
     p = sub.add_parser(
         "sweep",
@@ -251,7 +220,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="ADDRESS",
         help="hand the runs to a running Dask scheduler (e.g. tcp://127.0.0.1:8786)",
     )
-    p.set_defaults(func=_cmd_sweep)
+    p.set_defaults(func=_command("sweep"))
 
     p = sub.add_parser(
         "bench",
@@ -264,7 +233,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", help="also write the results as JSON here")
     p.add_argument("--repeats", type=int, default=3, help="repeats per measurement (median)")
     p.add_argument("--body", default="john", help="built-in body to measure on (default: john)")
-    p.set_defaults(func=_cmd_bench)
+    p.set_defaults(func=_command("bench"))
     return parser
 
 
