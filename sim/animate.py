@@ -30,6 +30,7 @@ class AnimationResult:
     seconds: dict[str, float] = field(default_factory=dict)
     file_mb: float = 0.0
     sim_params: dict = field(default_factory=dict)
+    metrics: dict[str, float] = field(default_factory=dict)
 
     @property
     def ms_per_frame(self) -> float:
@@ -67,6 +68,38 @@ def segment_motion(transforms, rest_rotations: np.ndarray, rest_heads: np.ndarra
     Returns rotations (F, J, 3, 3) and translations (F, J, 3) with p_world = R p_rest + t."""
     m = transforms.skinning_matrices(rest_rotations, rest_heads)
     return m[..., :3, :3], m[..., :3, 3]
+
+
+class _RunningMetrics:
+    """Skin volume ratio to rest and RMS edge strain over the frames of a run (the cheap
+    metrics of `sim.metrics`, accumulated frame by frame so nothing is kept)."""
+
+    def __init__(self, rest: np.ndarray, faces: np.ndarray) -> None:
+        from sim.metrics import mesh_volumes, unique_edges
+
+        self._volume = mesh_volumes
+        self.faces = faces
+        self.edges = unique_edges(faces)
+        self.rest_lengths = np.linalg.norm(rest[self.edges[:, 1]] - rest[self.edges[:, 0]], axis=1)
+        self.rest_volume = float(mesh_volumes(rest[None], faces)[0])
+        self.deviations: list[float] = []
+        self.strain_sq = 0.0
+        self.count = 0
+
+    def add(self, points: np.ndarray) -> None:
+        p = np.asarray(points, dtype=np.float64)
+        volume = float(self._volume(p[None], self.faces)[0])
+        self.deviations.append(abs(volume / self.rest_volume - 1.0))
+        length = np.linalg.norm(p[self.edges[:, 1]] - p[self.edges[:, 0]], axis=1)
+        self.strain_sq += float(np.sum((length / self.rest_lengths - 1.0) ** 2))
+        self.count += len(length)
+
+    def result(self) -> dict[str, float]:
+        return {
+            "volume_mean_abs_dev": float(np.mean(self.deviations)),
+            "volume_max_abs_dev": float(np.max(self.deviations)),
+            "strain_rms": float(np.sqrt(self.strain_sq / max(self.count, 1))),
+        }
 
 
 def _check_frame(state, frame: int, model) -> None:
@@ -147,6 +180,7 @@ def animate(
         **(metadata or {}),
     }
     count = b - a
+    running = _RunningMetrics(np.asarray(model.skin_vertices, np.float64), model.skin_faces)
     fps = clip.fps
     if abs(fps - round(fps)) < 0.01:
         fps = float(round(fps))  # CMU files store 0.0083333 s, meaning 120 fps
@@ -156,6 +190,7 @@ def animate(
         for i in range(count):
             state = deformer.step(rotations[i], translations[i])
             _check_frame(state, a + i, model)
+            running.add(state.skin_points)
             lap("deform")
             writer.write_frame(
                 a + i,
@@ -183,6 +218,7 @@ def animate(
         seconds={k: round(v, 4) for k, v in seconds.items()},
         file_mb=round(size, 2),
         sim_params=asdict(params),
+        metrics=running.result(),
     )
 
 

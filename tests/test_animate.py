@@ -41,6 +41,23 @@ def test_stage_has_the_clips_frames_and_time_codes(stage):
     assert points.GetTimeSamples() == [float(f) for f in range(1, 25)]
 
 
+def test_summary_metrics_agree_with_sim_metrics(john, stage):
+    from pxr import Usd
+
+    from sim.metrics import edge_strain, volume_deviation
+
+    model, _ = john
+    path, result = stage
+    st = Usd.Stage.Open(str(path))
+    points = st.GetPrimAtPath("/Body/Skin").GetAttribute("points")
+    frames = np.stack([np.asarray(points.Get(f), dtype=np.float64) for f in range(1, 25)])
+    volume = volume_deviation(frames, model.skin_vertices, model.skin_faces)
+    strain = edge_strain(frames, model.skin_vertices, model.skin_faces)
+    assert result.metrics["volume_max_abs_dev"] == pytest.approx(volume["max_abs_dev"], rel=1e-9)
+    assert result.metrics["volume_mean_abs_dev"] == pytest.approx(volume["mean_abs_dev"], rel=1e-9)
+    assert result.metrics["strain_rms"] == pytest.approx(strain["rms"], rel=1e-9)
+
+
 def test_skin_points_equal_the_deformer_bit_for_bit(john, stage):
     from pxr import Usd, UsdGeom
 

@@ -99,6 +99,11 @@ def run(args: argparse.Namespace) -> int:
             f"{crit['muscle_samples_in_skin']['fraction'] * 100:.2f} %, bone vertices inside "
             f"{inside:.2f} %"
         )
+    m = result.metrics
+    print(
+        f"deformation: skin volume |V/V0 - 1| mean {m['volume_mean_abs_dev']:.4f}, max "
+        f"{m['volume_max_abs_dev']:.4f}; RMS edge strain {m['strain_rms']:.4f}"
+    )
     if args.summary_json:
         from scenes.atomic import write_text_atomic
 

@@ -52,6 +52,11 @@ def run(args: argparse.Namespace) -> int:
         f"deform {s.get('deform', 0):.2f} s, write {s.get('write', 0):.2f} s "
         f"({result.ms_per_frame:.1f} ms per frame)"
     )
+    m = result.metrics
+    print(
+        f"deformation: skin volume |V/V0 - 1| mean {m['volume_mean_abs_dev']:.4f}, "
+        f"max {m['volume_max_abs_dev']:.4f}; RMS edge strain {m['strain_rms']:.4f}"
+    )
     first = result.first_frame
     frames = [first + round(i * (result.frames - 1) / 5) for i in range(6)]
     images = render_stage_frames(stage, frames, "side", 480, 360)
