@@ -190,8 +190,9 @@ def animate(
         for i in range(count):
             state = deformer.step(rotations[i], translations[i])
             _check_frame(state, a + i, model)
-            running.add(state.skin_points)
             lap("deform")
+            running.add(state.skin_points)
+            lap("metrics")
             writer.write_frame(
                 a + i,
                 state.skin_points,

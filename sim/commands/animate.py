@@ -88,7 +88,8 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"model {model.name} ({how}, {fit_seconds:.2f} s); drive {s.get('drive', 0):.2f} s, "
         f"setup {s.get('setup', 0):.2f} s, deform {s.get('deform', 0):.2f} s, "
-        f"write {s.get('write', 0):.2f} s; {result.ms_per_frame:.2f} ms per frame; "
+        f"write {s.get('write', 0):.2f} s, metrics {s.get('metrics', 0):.2f} s; "
+        f"{result.ms_per_frame:.2f} ms per frame (deform + write); "
         f"wall {wall:.2f} s"
     )
     crit = model.metadata.get("criteria", {})
