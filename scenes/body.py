@@ -29,6 +29,13 @@ as LHipJoint/RHipJoint under Hips, are left out), and a leaf's tail extends the 
 direction by `LEAF_TAIL_FRACTION` of the parent bone's length. `save_skeleton_json(body, path)`
 writes this format (with tails) for any body, so a built-in body gives a template.
 
+Optional `"landmarks": {"joint-l-finger-2-1": [x, y, z], ...}`: extra named skin joints
+beyond the 31 (the MakeHuman joint-cube names: `joint-{l,r}-hand`, `joint-{l,r}-finger-N-K`
+for fingers N = 1..5 and K = 1..4 from knuckle to tip, `joint-{l,r}-toe-3-1` and `-3-4`). With
+them the fit places every finger, thumb and toe bone on the skin's own digit joints
+(`fitting.digits`); without them digit bones follow their hand and foot segments. Templates
+from built-in bodies carry all of them.
+
 The skin must be a closed (watertight), consistently wound triangle mesh; it may be wound
 inward (it is then flipped). Exact duplicate vertices (STL, split seams) are welded and
 unreferenced vertices dropped before the checks. User skins carry no skinning weights: they get
@@ -328,7 +335,7 @@ def read_skeleton_json(path: str | Path) -> dict:
         raise SkinError(f"{path}: not valid JSON ({exc})") from None
     if not isinstance(data, dict):
         raise SkinError(f"{path}: expected a JSON object at the top level")
-    allowed = {"format", "version", "unit", "up", "joints", "name"}
+    allowed = {"format", "version", "unit", "up", "joints", "name", "landmarks"}
     extra = sorted(set(data) - allowed)
     if extra:
         raise SkinError(f"{path}: unknown field(s) {extra}; allowed: {sorted(allowed)}")
@@ -376,7 +383,11 @@ def read_skeleton_json(path: str | Path) -> dict:
             )
         if "tail" in joint:
             tails[JOINT_INDEX[name]] = _xyz(joint["tail"], f"{where}.tail")
-    return {"unit_m": unit_m, "up": up, "heads": heads, "tails": tails}
+    landmarks = data.get("landmarks", {})
+    if not isinstance(landmarks, dict):
+        raise SkinError(f"{path}: field 'landmarks': expected an object of name -> [x, y, z]")
+    points = {k: _xyz(v, f"{path}: landmarks.{k}") for k, v in landmarks.items()}
+    return {"unit_m": unit_m, "up": up, "heads": heads, "tails": tails, "landmarks": points}
 
 
 def default_tails(heads: np.ndarray, parents: np.ndarray = JOINT_PARENTS) -> np.ndarray:
@@ -425,6 +436,14 @@ def save_skeleton_json(body: Body, path: str | Path) -> None:
         }
         comma = "," if j < len(sk.names) - 1 else ""
         lines.append(f"  {json.dumps(name)}: {json.dumps(joint)}{comma}")
+    if body.landmarks:
+        lines.append(" },")
+        lines.append(' "landmarks": {')
+        names = sorted(body.landmarks)
+        for k, name in enumerate(names):
+            comma = "," if k < len(names) - 1 else ""
+            xyz = [float(x) for x in body.landmarks[name]]
+            lines.append(f"  {json.dumps(name)}: {json.dumps(xyz)}{comma}")
     lines += [" }", "}", ""]
     _write_text_atomic(Path(path), "\n".join(lines))
 
@@ -513,6 +532,10 @@ def load_user_body(
     skeleton = Skeleton(JOINT_NAMES, np.array(JOINT_PARENTS), heads, tails)
     indices, weights = nearest_bone_weights(vertices, skeleton)
     faces = faces.astype(np.int32)
+    landmarks = {
+        k: _to_canonical(np.asarray(v)[None], spec["unit_m"], spec["up"])[0]
+        for k, v in spec["landmarks"].items()
+    }
     return Body(
         name=name or mesh_path.stem,
         vertices=vertices,
@@ -522,4 +545,5 @@ def load_user_body(
         lbs_weights=weights,
         macros={},
         source=str(mesh_path),
+        landmarks=landmarks,
     )

@@ -87,3 +87,16 @@ def test_bad_parameter_and_output_folder(tmp_path):
     (tmp_path / "file").write_text("")
     result = _fit("--body", "john", "-o", tmp_path / "file" / "out.fit.npz")
     assert result.returncode == 2 and "is not a folder" in result.stderr
+
+
+def test_fit_user_skin_with_digit_landmarks(john_files, tmp_path):
+    """A user skin with the template skeleton (joints + finger/toe landmarks) fits as well as
+    the built-in body it came from."""
+    _, mesh, skeleton = john_files
+    assert '"landmarks"' in skeleton.read_text()
+    out, report = tmp_path / "me.fit.npz", tmp_path / "me.json"
+    result = _fit("--skin", mesh, "--skeleton", skeleton, "-o", out, "--report", report)
+    assert result.returncode == 0, result.stderr
+    criteria = json.loads(report.read_text())["criteria"]
+    assert criteria["muscle_samples_in_skin"]["fraction"] == 1.0
+    assert criteria["bone_vertices_in_skin"]["fraction"] >= 0.98
