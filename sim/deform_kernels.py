@@ -569,17 +569,24 @@ def relax_springs(
     edge_stiffness). A fixed point of the rest pose stays put."""
     v = wp.tid()
     xv = x[v]
-    acc = anchor_stiffness * anchored[v] + inertia * predicted[v]
-    total = anchor_stiffness + inertia
-    for e in range(offsets[v], offsets[v + 1]):
+    start = offsets[v]
+    end = offsets[v + 1]
+    # The edge targets u + s d (s = rest / |d|, 1 for a degenerate edge: the target is v) are
+    # summed as sum u + sum s d, with the stiffness applied once: one sqrt and divide per edge.
+    neighbour_sum = wp.vec3(0.0, 0.0, 0.0)
+    stretch_sum = wp.vec3(0.0, 0.0, 0.0)
+    for e in range(start, end):
         xu = x[neighbours[e]]
         d = xv - xu
-        length = wp.length(d)
-        target = xv
-        if length > EPS_LEN:
-            target = xu + d * (rest_lengths[e] / length)
-        acc += edge_stiffness * target
-        total += edge_stiffness
+        dd = wp.dot(d, d)
+        s = float(1.0)
+        if dd > EPS_LEN * EPS_LEN:
+            s = rest_lengths[e] / wp.sqrt(dd)
+        neighbour_sum += xu
+        stretch_sum += s * d
+    acc = anchor_stiffness * anchored[v] + inertia * predicted[v]
+    acc += edge_stiffness * (neighbour_sum + stretch_sum)
+    total = anchor_stiffness + inertia + edge_stiffness * float(end - start)
     out[v] = acc / total
 
 

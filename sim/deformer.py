@@ -416,6 +416,9 @@ class Deformer:
         self._rot = wp.zeros(j_count, dtype=wp.mat33, device=device)
         self._trans = wp.zeros(j_count, dtype=wp.vec3, device=device)
         self._twist = wp.zeros(j_count, dtype=float, device=device)
+        self._motion_host = None
+        if wp.get_device(device).is_cpu:
+            self._motion_host = (self._rot.numpy(), self._trans.numpy(), self._twist.numpy())
         bone = np.asarray(model.joint_tails, dtype=np.float64) - heads
         length = np.linalg.norm(bone, axis=1)
         names = list(model.joint_names)
@@ -513,6 +516,7 @@ class Deformer:
         self._before = wp.empty(v, dtype=wp.vec3, device=device)
         self._predicted = wp.empty(v, dtype=wp.vec3, device=device)
         self._has_history = False
+        self._frame = None
         self.setup_seconds = {
             "anchors": t_anchor - t0,
             "upload": time.perf_counter() - t_anchor,
@@ -535,9 +539,16 @@ class Deformer:
             )
         if not (np.all(np.isfinite(rot)) and np.all(np.isfinite(trans))):
             raise InputError("segment motion: contains NaN or infinite values")
-        self._rot.assign(rot.astype(np.float32))
-        self._trans.assign(trans.astype(np.float32))
-        self._twist.assign(self.segment_twists(rot).astype(np.float32))
+        twist = self.segment_twists(rot)
+        if self._motion_host is None:
+            self._rot.assign(rot.astype(np.float32))
+            self._trans.assign(trans.astype(np.float32))
+            self._twist.assign(twist.astype(np.float32))
+        else:  # CPU arrays: write through their host views, casting in place
+            host_rot, host_trans, host_twist = self._motion_host
+            host_rot[...] = rot
+            host_trans[...] = trans
+            host_twist[...] = twist
 
     def segment_twists(self, rotations: np.ndarray) -> np.ndarray:
         """(J,) radians each segment spreads along its length this frame: bone_twist_share
@@ -558,12 +569,12 @@ class Deformer:
         out[par] = share * 2.0 * np.arctan2(s, c)
         return out
 
-    def _launch_action_lines(self, twist_share: float) -> None:
+    def _launch_action_lines(self, twist_share: float, record: bool = False):
         import warp as wp
 
         from sim.deform_kernels import action_lines
 
-        wp.launch(
+        return wp.launch(
             action_lines,
             dim=self.n_muscles,
             inputs=[
@@ -597,14 +608,15 @@ class Deformer:
                 self._end_u_out,
             ],
             device=self.device,
+            record_cmd=record,
         )
 
-    def _launch_bulge_factors(self, gain: float) -> None:
+    def _launch_bulge_factors(self, gain: float, record: bool = False):
         import warp as wp
 
         from sim.deform_kernels import bulge_factors
 
-        wp.launch(
+        return wp.launch(
             bulge_factors,
             dim=self.n_muscles,
             inputs=[
@@ -630,21 +642,23 @@ class Deformer:
                 self._volumes,
             ],
             device=self.device,
+            record_cmd=record,
         )
 
-    def _launch_region_volumes(self, x) -> None:
+    def _launch_region_volumes(self, x, record: bool = False) -> list:
         import warp as wp
 
         from sim.deform_kernels import face_geometry, region_volumes
 
-        wp.launch(
+        faces = wp.launch(
             face_geometry,
             dim=len(self._centroids),
             inputs=[x, self._faces],
             outputs=[self._centroids, self._area_vectors],
             device=self.device,
+            record_cmd=record,
         )
-        wp.launch(
+        volumes = wp.launch(
             region_volumes,
             dim=self.n_joints,
             inputs=[
@@ -657,26 +671,14 @@ class Deformer:
             ],
             outputs=[self._region_volumes],
             device=self.device,
+            record_cmd=record,
         )
+        return [faces, volumes]
 
-    def step(
-        self,
-        segment_rotations: np.ndarray,
-        segment_translations: np.ndarray,
-        timings: dict[str, float] | None = None,
-    ) -> DeformState:
-        """Deform one frame.
-
-        Args:
-            segment_rotations: (J, 3, 3) R_j, segment_translations: (J, 3) t_j (metres): a rest
-                point p of segment j is at R_j p + t_j in this frame.
-            timings: if given, seconds per stage are added to it ("upload", "action_lines",
-                "bulge", "anchor", "relax", "volume", "download"), with a device sync after
-                each.
-
-        Returns:
-            DeformState of this frame.
-        """
+    def _record_frame(self) -> tuple[list, object]:
+        """The frame's kernel launches, recorded once (their arguments never change: the
+        parameters are fixed and every buffer is allocated up front), as (stage name, launches)
+        pairs in order, and the array that holds the final skin."""
         import warp as wp
 
         from sim.deform_kernels import (
@@ -689,49 +691,38 @@ class Deformer:
 
         p = self.params
         dev = self.device
-        clock = [time.perf_counter()]
-
-        def mark(name: str) -> None:
-            if timings is not None:
-                wp.synchronize_device(dev)
-                now = time.perf_counter()
-                timings[name] = timings.get(name, 0.0) + now - clock[0]
-                clock[0] = now
-
-        self._upload_motion(segment_rotations, segment_translations)
-        mark("upload")
-        self._launch_action_lines(p.twist_share)
-        mark("action_lines")
-        self._launch_bulge_factors(p.bulge_gain)
-        wp.launch(
-            bulge_slices,
-            dim=self.n_muscles * self.n_slices,
-            inputs=[
-                self._scratch_c,
-                self._scratch_a0,
-                self._scratch_a1,
-                self._sites,
-                self._site_offsets,
-                self._box,
-                self._belly,
-                self._beta,
-                float(p.min_area_scale),
-                float(self.anchors.end_box_fraction),
-                self.n_slices,
-            ],
-            outputs=[
-                self._slice_c,
-                self._slice_a0,
-                self._slice_a1,
-                self._area,
-                self._rect_c,
-                self._rect_a,
-                self._rect_b,
-            ],
-            device=dev,
-        )
-        mark("bulge")
-        wp.launch(
+        bulge = [
+            self._launch_bulge_factors(p.bulge_gain, record=True),
+            wp.launch(
+                bulge_slices,
+                dim=self.n_muscles * self.n_slices,
+                inputs=[
+                    self._scratch_c,
+                    self._scratch_a0,
+                    self._scratch_a1,
+                    self._sites,
+                    self._site_offsets,
+                    self._box,
+                    self._belly,
+                    self._beta,
+                    float(p.min_area_scale),
+                    float(self.anchors.end_box_fraction),
+                    self.n_slices,
+                ],
+                outputs=[
+                    self._slice_c,
+                    self._slice_a0,
+                    self._slice_a1,
+                    self._area,
+                    self._rect_c,
+                    self._rect_a,
+                    self._rect_b,
+                ],
+                device=dev,
+                record_cmd=True,
+            ),
+        ]
+        anchor = wp.launch(
             anchor_skin,
             dim=self.n_vertices,
             inputs=[
@@ -753,64 +744,123 @@ class Deformer:
             ],
             outputs=[self._anchored],
             device=dev,
+            record_cmd=True,
         )
-        mark("anchor")
+        relax = []
         use_inertia = p.inertia > 0.0
         if use_inertia:
-            if not self._has_history:
-                wp.copy(self._previous, self._anchored)
-                wp.copy(self._before, self._anchored)
-            wp.launch(
-                predict_inertia,
-                dim=self.n_vertices,
-                inputs=[self._previous, self._before, float(1.0 - p.damping)],
-                outputs=[self._predicted],
-                device=dev,
+            relax.append(
+                wp.launch(
+                    predict_inertia,
+                    dim=self.n_vertices,
+                    inputs=[self._previous, self._before, float(1.0 - p.damping)],
+                    outputs=[self._predicted],
+                    device=dev,
+                    record_cmd=True,
+                )
             )
         predicted = self._predicted if use_inertia else self._anchored
         current = self._anchored
         for it in range(p.iterations):
             out = self._x[it % 2]
-            wp.launch(
-                relax_springs,
-                dim=self.n_vertices,
-                inputs=[
-                    current,
-                    self._anchored,
-                    predicted,
-                    self._adj_off,
-                    self._adj,
-                    self._adj_rest,
-                    float(p.edge_stiffness),
-                    float(p.anchor_stiffness),
-                    float(p.inertia),
-                ],
-                outputs=[out],
-                device=dev,
+            relax.append(
+                wp.launch(
+                    relax_springs,
+                    dim=self.n_vertices,
+                    inputs=[
+                        current,
+                        self._anchored,
+                        predicted,
+                        self._adj_off,
+                        self._adj,
+                        self._adj_rest,
+                        float(p.edge_stiffness),
+                        float(p.anchor_stiffness),
+                        float(p.inertia),
+                    ],
+                    outputs=[out],
+                    device=dev,
+                    record_cmd=True,
+                )
             )
             current = out
-        mark("relax")
+        volume = []
         if p.volume_restore > 0.0:
-            self._launch_region_volumes(current)
+            volume = self._launch_region_volumes(current, record=True)
             out = self._x[p.iterations % 2] if current is not self._anchored else self._x[0]
-            wp.launch(
-                restore_volume,
-                dim=self.n_vertices,
-                inputs=[
-                    current,
-                    self._area_vectors,
-                    *self._vert_faces,
-                    *self._vert_region,
-                    self._region_volumes,
-                    self._rest_region_volumes,
-                    self._inv_denom,
-                    float(p.volume_restore),
-                ],
-                outputs=[out],
-                device=dev,
+            volume.append(
+                wp.launch(
+                    restore_volume,
+                    dim=self.n_vertices,
+                    inputs=[
+                        current,
+                        self._area_vectors,
+                        *self._vert_faces,
+                        *self._vert_region,
+                        self._region_volumes,
+                        self._rest_region_volumes,
+                        self._inv_denom,
+                        float(p.volume_restore),
+                    ],
+                    outputs=[out],
+                    device=dev,
+                    record_cmd=True,
+                )
             )
             current = out
-        mark("volume")
+        stages = [
+            ("action_lines", [self._launch_action_lines(p.twist_share, record=True)]),
+            ("bulge", bulge),
+            ("anchor", [anchor]),
+            ("relax", relax),
+            ("volume", volume),
+        ]
+        return stages, current
+
+    def step(
+        self,
+        segment_rotations: np.ndarray,
+        segment_translations: np.ndarray,
+        timings: dict[str, float] | None = None,
+    ) -> DeformState:
+        """Deform one frame.
+
+        Args:
+            segment_rotations: (J, 3, 3) R_j, segment_translations: (J, 3) t_j (metres): a rest
+                point p of segment j is at R_j p + t_j in this frame.
+            timings: if given, seconds per stage are added to it ("upload", "action_lines",
+                "bulge", "anchor", "relax", "volume", "download"), with a device sync after
+                each.
+
+        Returns:
+            DeformState of this frame.
+        """
+        import warp as wp
+
+        if self._frame is None:
+            self._frame = self._record_frame()
+        stages, current = self._frame
+        p = self.params
+        dev = self.device
+        clock = [time.perf_counter()]
+
+        def mark(name: str) -> None:
+            if timings is not None:
+                wp.synchronize_device(dev)
+                now = time.perf_counter()
+                timings[name] = timings.get(name, 0.0) + now - clock[0]
+                clock[0] = now
+
+        self._upload_motion(segment_rotations, segment_translations)
+        mark("upload")
+        use_inertia = p.inertia > 0.0
+        for name, launches in stages:
+            if name == "relax" and use_inertia and not self._has_history:
+                wp.copy(self._previous, self._anchored)
+                wp.copy(self._before, self._anchored)
+            for cmd in launches:
+                cmd.launch()
+            mark(name)
         if use_inertia:
             wp.copy(self._before, self._previous)
             wp.copy(self._previous, current)
