@@ -102,7 +102,9 @@ class _RunningMetrics:
         }
 
 
-def _check_frame(state, frame: int, model) -> None:
+def check_frame(state, frame: int, model) -> None:
+    """Raise `sim.drive.SimulationDiverged` naming the frame and the part (skin vertex or
+    muscle) if the deformed `state` holds a NaN or inf."""
     for name, values, labels in (
         ("skin", state.skin_points, None),
         ("muscle slices", state.slice_axes, model.muscle_names),
@@ -117,6 +119,19 @@ def _check_frame(state, frame: int, model) -> None:
                 f"{name} vertex {where[0]}" if labels is None else f"{name} of {labels[where[0]]}"
             )
             raise SimulationDiverged(f"frame {frame}: NaN or inf in the {part}", frame, part)
+
+
+def write_state(writer, static, frame: int, state) -> None:
+    """Write one `sim.deformer.DeformState` as USD frame `frame`: skin points, muscles built
+    from the bulged slices, and each segment's bone transform."""
+    writer.write_frame(
+        frame,
+        state.skin_points,
+        muscle_slices=(state.slice_centres, state.slice_axes, *static.muscle_ends(state.sites)),
+        segment_xforms=static.segment_xforms_from_motion(
+            state.segment_rotations, state.segment_translations
+        ),
+    )
 
 
 def animate(
@@ -139,9 +154,8 @@ def animate(
     from exports.usd_static import StageStatic
     from exports.usd_writer import UsdAnimationWriter
     from scenes.bvh import read_bvh
-    from sim.articulated import articulated_from_fitted
+    from sim.api import drive_clip, resolve_frames
     from sim.deformer import Deformer, SimParams
-    from sim.drive import drive
     from sim.retarget import retarget
 
     if mode not in ("kinematic", "tracked"):
@@ -156,19 +170,13 @@ def animate(
         seconds[name] = seconds.get(name, 0.0) + now - clock
         clock = now
 
-    clip = read_bvh(motion_path)
-    whole = retarget(clip, model.skeleton, mapping)
-    a, b = parse_frames(frames, clip.n_frames)
-    if frames is None and whole.rest_frame == 0 and clip.n_frames > 1:
-        a = 1  # frame 0 is the file's rest pose (CMU: the converter's T-pose), not motion
-    moved = whole.slice(a, b)
-    art = articulated_from_fitted(model)
-    transforms = drive(art, moved, mode=mode)
-    rotations, translations = segment_motion(transforms, art.rest_rotations, model.joint_heads)
+    whole = retarget(read_bvh(motion_path), model.skeleton, mapping)
+    a, b = resolve_frames(whole, frames)  # from frame 1 when frame 0 is the file's rest pose
+    driven = drive_clip(model, whole.slice(a, b), mode, first_frame=a)
     lap("drive")
 
     deformer = Deformer(model, params, device=device)
-    static = StageStatic.from_fitted(model, rest_rotations=art.rest_rotations)
+    static = StageStatic.from_fitted(model, rest_rotations=driven.rest_rotations)
     lap("setup")
     info = {
         "anatomorph": _version(),
@@ -181,30 +189,17 @@ def animate(
     }
     count = b - a
     running = _RunningMetrics(np.asarray(model.skin_vertices, np.float64), model.skin_faces)
-    fps = clip.fps
-    if abs(fps - round(fps)) < 0.01:
-        fps = float(round(fps))  # CMU files store 0.0083333 s, meaning 120 fps
+    fps = driven.fps
     with UsdAnimationWriter(
         output, fps=fps, static=static, start_frame=a, metadata=info, normals=normals
     ) as writer:
         for i in range(count):
-            state = deformer.step(rotations[i], translations[i])
-            _check_frame(state, a + i, model)
+            state = deformer.step(driven.rotations[i], driven.translations[i])
+            check_frame(state, a + i, model)
             lap("deform")
             running.add(state.skin_points)
             lap("metrics")
-            writer.write_frame(
-                a + i,
-                state.skin_points,
-                muscle_slices=(
-                    state.slice_centres,
-                    state.slice_axes,
-                    *static.muscle_ends(state.sites),
-                ),
-                segment_xforms=static.segment_xforms_from_motion(
-                    state.segment_rotations, state.segment_translations
-                ),
-            )
+            write_state(writer, static, a + i, state)
             lap("write")
             if progress:
                 progress(i + 1, count)

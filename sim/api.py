@@ -160,16 +160,6 @@ def model_anchors(model, device: str = "cpu"):
     return carried if carried is not None else compute_anchors(model, device=device)
 
 
-def _check_finite(points: np.ndarray, frame: int, what: str) -> None:
-    bad = ~np.isfinite(points)
-    if bad.any():
-        from sim.drive import SimulationDiverged
-
-        vertex = int(np.argwhere(bad)[0][0])
-        part = f"{what} vertex {vertex}"
-        raise SimulationDiverged(f"frame {frame}: NaN or inf in the {part}", frame, part)
-
-
 def deform_clip(
     model,
     anchors,
@@ -190,6 +180,7 @@ def deform_clip(
     """
     import contextlib
 
+    from sim.animate import check_frame, write_state
     from sim.deformer import Deformer
 
     deformer = Deformer(model, params, device=device, anchors=anchors)
@@ -217,22 +208,11 @@ def deform_clip(
             start = time.perf_counter()
             state = deformer.step(clip.rotations[i], clip.translations[i])
             seconds[i] = time.perf_counter() - start
-            _check_finite(state.skin_points, clip.first_frame + i, "skin")
+            check_frame(state, clip.first_frame + i, model)
             points[i] = state.skin_points
             anchored[i] = state.anchored_points
             if writer is not None:
-                writer.write_frame(
-                    clip.first_frame + i,
-                    state.skin_points,
-                    muscle_slices=(
-                        state.slice_centres,
-                        state.slice_axes,
-                        *static.muscle_ends(state.sites),
-                    ),
-                    segment_xforms=static.segment_xforms_from_motion(
-                        state.segment_rotations, state.segment_translations
-                    ),
-                )
+                write_state(writer, static, clip.first_frame + i, state)
     return points, anchored, seconds
 
 
