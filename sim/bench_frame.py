@@ -4,12 +4,16 @@
 `n_frames` synthetic poses (every joint swinging smoothly about its head, a few tens of
 degrees; the same poses every call) after a short warm-up, and times:
 
-- the whole `Deformer.step` (wall clock, `time.perf_counter`, no extra syncs): `step`;
+- the whole `Deformer.step` (wall clock, `time.perf_counter`, no extra syncs): `step`; the
+  same with every vertex relaxed in every iteration (`skip_rigid=False`): `step_all_vertices`;
 - each stage in a second pass with a device sync after each (`Deformer.step(timings=...)`);
 - usd-core's linear blend skinning of the same skin with MakeHuman's `cmu_mb` weights on the
   same poses (`UsdSkel.SkinPoints`, classicLinear, in place on a copy of the rest points), with
   usd-core's thread pool limited to one thread so that both run on one core: `lbs` is the
-  SkinPoints call alone, `lbs_with_arrays` adds building its per-frame Vt arrays.
+  SkinPoints call alone, `lbs_with_arrays` adds building its per-frame Vt arrays;
+- `gather_floor`: `iterations` launches of `neighbour_sum` over every vertex, the cost of only
+  reading each vertex's neighbours once per Jacobi iteration (a floor for the relaxation on
+  this backend, whatever the springs do).
 
 Every figure is a median over the frames, in milliseconds per frame.
 """
@@ -84,6 +88,32 @@ def lbs_skin(model, rotations: np.ndarray, translations: np.ndarray, inputs=None
     return np.asarray(points, dtype=np.float32)
 
 
+def _gather_floor_ms(deformer, iterations: int, n_frames: int, device: str) -> float:
+    """Median ms of `iterations` `neighbour_sum` launches over the deformer's skin adjacency."""
+    import warp as wp
+
+    from sim.deform_kernels import neighbour_sum
+
+    out = wp.empty(deformer.n_vertices, dtype=wp.vec3, device=device)
+    cmd = wp.launch(
+        neighbour_sum,
+        dim=deformer.n_vertices,
+        inputs=[deformer._anchored, deformer._adj_off, deformer._adj],
+        outputs=[out],
+        device=device,
+        record_cmd=True,
+    )
+    cmd.launch()
+    times = []
+    for _ in range(n_frames):
+        t = time.perf_counter()
+        for _ in range(iterations):
+            cmd.launch()
+        wp.synchronize_device(device)
+        times.append(1e3 * (time.perf_counter() - t))
+    return statistics.median(times)
+
+
 def bench_frame(model, params=None, n_frames: int = 60, device: str = "cpu") -> dict:
     """Time the per-frame deformation of `model` (a FittedModel) against usd-core LBS.
 
@@ -113,11 +143,15 @@ def bench_frame(model, params=None, n_frames: int = 60, device: str = "cpu") -> 
     for f in range(WARM_FRAMES):
         deformer.step(rots[f], trans[f])
 
-    step_ms = []
+    every = Deformer(model, params, device=device, skip_rigid=False)
+    for f in range(WARM_FRAMES):
+        every.step(rots[f], trans[f])
+    step_ms, every_ms = [], []
     for f in range(WARM_FRAMES, WARM_FRAMES + n_frames):
-        t = time.perf_counter()
-        deformer.step(rots[f], trans[f])
-        step_ms.append(1e3 * (time.perf_counter() - t))
+        for d, times in ((deformer, step_ms), (every, every_ms)):  # alternating: same noise
+            t = time.perf_counter()
+            d.step(rots[f], trans[f])
+            times.append(1e3 * (time.perf_counter() - t))
     stages: dict[str, list[float]] = {}
     deformer.reset()
     for f in range(WARM_FRAMES, WARM_FRAMES + n_frames):
@@ -151,6 +185,7 @@ def bench_frame(model, params=None, n_frames: int = 60, device: str = "cpu") -> 
     finally:
         Work.SetConcurrencyLimit(limit)
 
+    floor_ms = _gather_floor_ms(deformer, params.iterations, n_frames, device)
     step = statistics.median(step_ms)
     lbs = statistics.median(lbs_ms)
     stage_medians = {name: statistics.median(v) for name, v in stages.items()}
@@ -165,6 +200,10 @@ def bench_frame(model, params=None, n_frames: int = 60, device: str = "cpu") -> 
         "k_nearest": deformer.anchors.k_nearest,
         "setup_s": setup_s,
         "step_ms_per_frame": step,
+        "step_all_vertices_ms_per_frame": statistics.median(every_ms),
+        "relax_vertex_updates": deformer.relax_updates,
+        "relax_vertex_updates_all": params.iterations * deformer.n_vertices,
+        "gather_floor_ms_per_frame": floor_ms,
         **{f"{name}_ms_per_frame": v for name, v in stage_medians.items()},
         "lbs_ms_per_frame": lbs,
         "lbs_with_arrays_ms_per_frame": statistics.median(lbs_all_ms),

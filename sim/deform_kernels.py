@@ -17,10 +17,14 @@ Per frame, in this order (`sim.deformer.Deformer.step` launches them):
    its deformed hexahedron (trilinear coordinates) or its segment (rigid local coordinates; a
    segment may spread its child's twist along its length, see `segment_point`).
 4. `relax_springs`: one Jacobi iteration of edge springs plus anchor springs plus an optional
-   inertia target, a gather over the CSR adjacency.
+   inertia target, a gather over the CSR adjacency, for the vertices the iteration can move
+   (`sim.relax_active`).
 5. `face_geometry`, `region_volumes`, `restore_volume` (optional): a smooth normal offset
    around each joint that gives the skin there its rest volume back (beyond the paper: rigid
    pieces hinged at a joint centre lose volume on the inside of the bend).
+
+`neighbour_sum` is not part of the frame: `sim.bench_frame` times it as the floor of one
+Jacobi iteration (reading every neighbour once, nothing else).
 
 Rest-time (used by `fitting.anchoring`): `closest_on_mesh` and `nearest_meshes` answer "which
 component is nearest" with `wp.mesh_query_point_no_sign`.
@@ -175,6 +179,9 @@ def action_lines(
     lengths: wp.array[float],
     end_tangent: wp.array[wp.vec3],
     end_u: wp.array[wp.vec3],
+    sample_points: wp.array[wp.vec3],
+    sample_tangents: wp.array[wp.vec3],
+    sample_u: wp.array[wp.vec3],
 ):
     """Per muscle m (owning sites site_offsets[m]:site_offsets[m+1], at least 2): move its sites
     with their segments (`segment_point`), place its wrap sites (wrap_from >= 0: the sites
@@ -187,7 +194,9 @@ def action_lines(
     insertion segment's rotated rest end u (angle theta) is spread as twist_share * theta *
     fraction. Outputs: moved sites (P),
     curve points and frames (M*S), sampled lengths (M), the transported (untwisted) end tangent
-    and u (M; at rest they are the rest references)."""
+    and u (M; at rest they are the rest references), and scratch: the spline samples' points,
+    unit tangents and transported u ((P - M) * n_sub; muscle m's start at
+    (site_offsets[m] - m) * n_sub), computed once and read again to place the slices."""
     m = wp.tid()
     o = site_offsets[m]
     n = site_offsets[m + 1] - o
@@ -228,11 +237,13 @@ def action_lines(
     u0 = transport(rot0 * start_u_rest[m], rot0 * start_tangent_rest[m], t0)
     u0 = unit_or(u0 - wp.dot(u0, t0) * t0, u0)
 
-    # Pass 1: length and the transported u at the end.
+    # Pass 1: the samples, the length and the transported u at the end.
+    first = (o - m) * n_sub
     total = float(0.0)
     u = wp.vec3(u0)
     prev_p = wp.vec3(sites[o])
     prev_t = wp.vec3(t0)
+    q = first
     for i in range(n - 1):
         p_a = sites[o + i]
         p_b = sites[o + i + 1]
@@ -245,6 +256,10 @@ def action_lines(
             t = unit_or(hermite_tangent(p_a, p_b, m_a, m_b, h, s), prev_t)
             total += wp.length(p - prev_p)
             u = transport(u, prev_t, t)
+            sample_points[q] = p
+            sample_tangents[q] = t
+            sample_u[q] = u
+            q += 1
             prev_p = p
             prev_t = t
     u = unit_or(u - wp.dot(u, prev_t) * prev_t, u)
@@ -254,7 +269,7 @@ def action_lines(
     target_u = transport(rot1 * end_u_rest[m], rot1 * end_tangent_rest[m], prev_t)
     theta = wp.atan2(wp.dot(wp.cross(u, target_u), prev_t), wp.dot(u, target_u))
 
-    # Pass 2: the slices.
+    # Pass 2: the slices, between the samples of pass 1.
     base = m * n_slices
     k_slice = int(0)
     goal = fractions[base] * total
@@ -262,34 +277,29 @@ def action_lines(
     u = wp.vec3(u0)
     prev_p = wp.vec3(sites[o])
     prev_t = wp.vec3(t0)
-    for i in range(n - 1):
-        p_a = sites[o + i]
-        p_b = sites[o + i + 1]
-        h = wp.length(p_b - p_a)
-        m_a = site_tangent(sites, o, n, i)
-        m_b = site_tangent(sites, o, n, i + 1)
-        for k in range(n_sub):
-            s = float(k + 1) / float(n_sub)
-            p = hermite_point(p_a, p_b, m_a, m_b, h, s)
-            t = unit_or(hermite_tangent(p_a, p_b, m_a, m_b, h, s), prev_t)
-            step = wp.length(p - prev_p)
-            while k_slice < n_slices and goal <= walked + step:
-                alpha = float(0.0)
-                if step > EPS_LEN:
-                    alpha = (goal - walked) / step
-                tan = unit_or(prev_t + alpha * (t - prev_t), prev_t)
-                uk = transport(u, prev_t, tan)
-                uk = unit_or(uk - wp.dot(uk, tan) * tan, uk)
-                uk = twist_about(uk, tan, twist_share * theta * fractions[base + k_slice])
-                curve_points[base + k_slice] = prev_p + alpha * (p - prev_p)
-                curve_frames[base + k_slice] = wp.matrix_from_cols(uk, wp.cross(tan, uk), tan)
-                k_slice += 1
-                if k_slice < n_slices:
-                    goal = fractions[base + k_slice] * total
-            walked += step
-            u = transport(u, prev_t, t)
-            prev_p = p
-            prev_t = t
+    q = first
+    while q < first + (n - 1) * n_sub:
+        p = sample_points[q]
+        t = sample_tangents[q]
+        step = wp.length(p - prev_p)
+        while k_slice < n_slices and goal <= walked + step:
+            alpha = float(0.0)
+            if step > EPS_LEN:
+                alpha = (goal - walked) / step
+            tan = unit_or(prev_t + alpha * (t - prev_t), prev_t)
+            uk = transport(u, prev_t, tan)
+            uk = unit_or(uk - wp.dot(uk, tan) * tan, uk)
+            uk = twist_about(uk, tan, twist_share * theta * fractions[base + k_slice])
+            curve_points[base + k_slice] = prev_p + alpha * (p - prev_p)
+            curve_frames[base + k_slice] = wp.matrix_from_cols(uk, wp.cross(tan, uk), tan)
+            k_slice += 1
+            if k_slice < n_slices:
+                goal = fractions[base + k_slice] * total
+        walked += step
+        u = sample_u[q]
+        prev_p = p
+        prev_t = t
+        q += 1
     # Rounding can leave a last fraction a hair beyond the sampled length: put it at the end.
     while k_slice < n_slices:
         uk = unit_or(u - wp.dot(u, prev_t) * prev_t, u)
@@ -414,9 +424,16 @@ def bulge_factors(
     b = float(0.0)
     target = rest_volumes[m]
     if bulge_gain != 0.0 and target > 0.0 and v[0] > 0.0:
-        for _step in range(newton_steps):
-            if v[1] > 0.0:
-                b = b - (v[0] - target) / v[1]
+        # Stops where a step would leave b as it is (every later step would too), and does not
+        # evaluate the volume after the last step: the same b as newton_steps full steps.
+        step = int(0)
+        while step < newton_steps and v[1] > 0.0:
+            b_next = b - (v[0] - target) / v[1]
+            step += 1
+            if b_next == b or step == newton_steps:
+                b = b_next
+                break
+            b = b_next
             v = muscle_volume(
                 base,
                 n_slices,
@@ -522,8 +539,8 @@ def anchor_skin(
     v = wp.tid()
     acc = wp.vec3(0.0, 0.0, 0.0)
     total = float(0.0)
-    for j in range(n_anchors):
-        slot = v * n_anchors + j
+    slot = v * n_anchors
+    while slot < (v + 1) * n_anchors:
         wgt = weights[slot]
         if wgt > 0.0:
             idx = indices[slot]
@@ -547,11 +564,13 @@ def anchor_skin(
                 )
             acc += wgt * p
             total += wgt
+        slot += 1
     anchored[v] = acc / total
 
 
 @wp.kernel
 def relax_springs(
+    active: wp.array[wp.int32],
     x: wp.array[wp.vec3],
     anchored: wp.array[wp.vec3],
     predicted: wp.array[wp.vec3],
@@ -563,31 +582,50 @@ def relax_springs(
     inertia: float,
     out: wp.array[wp.vec3],
 ):
-    """One Jacobi iteration: each vertex moves to the weighted mean of its anchor target (weight
-    anchor_stiffness), its inertial prediction (weight inertia) and, for every edge to a
-    neighbour u, the point at the edge's rest length from u along the current edge (weight
-    edge_stiffness). A fixed point of the rest pose stays put."""
-    v = wp.tid()
+    """One Jacobi iteration over the vertices `active` (the others keep their value in `out`):
+    each moves to the weighted mean of its anchor target (weight anchor_stiffness), its
+    inertial prediction (weight inertia) and, for every edge to a neighbour u, the point at the
+    edge's rest length from u along the current edge (weight edge_stiffness). A fixed point of
+    the rest pose stays put."""
+    v = active[wp.tid()]
     xv = x[v]
     start = offsets[v]
     end = offsets[v + 1]
-    # The edge targets u + s d (s = rest / |d|, 1 for a degenerate edge: the target is v) are
-    # summed as sum u + sum s d, with the stiffness applied once: one sqrt and divide per edge.
-    neighbour_sum = wp.vec3(0.0, 0.0, 0.0)
-    stretch_sum = wp.vec3(0.0, 0.0, 0.0)
-    for e in range(start, end):
+    # Edge targets u + s d (s = rest / |d|; 1 for a degenerate edge: the target is v itself),
+    # summed with the stiffness applied once. A while loop compiles to a tighter CPU loop than
+    # range() (no step-sign logic): about 15 % of this kernel.
+    edge_sum = wp.vec3(0.0, 0.0, 0.0)
+    e = start
+    while e < end:
         xu = x[neighbours[e]]
         d = xv - xu
         dd = wp.dot(d, d)
         s = float(1.0)
         if dd > EPS_LEN * EPS_LEN:
             s = rest_lengths[e] / wp.sqrt(dd)
-        neighbour_sum += xu
-        stretch_sum += s * d
-    acc = anchor_stiffness * anchored[v] + inertia * predicted[v]
-    acc += edge_stiffness * (neighbour_sum + stretch_sum)
+        edge_sum += xu + s * d
+        e += 1
+    acc = anchor_stiffness * anchored[v] + inertia * predicted[v] + edge_stiffness * edge_sum
     total = anchor_stiffness + inertia + edge_stiffness * float(end - start)
     out[v] = acc / total
+
+
+@wp.kernel
+def neighbour_sum(
+    x: wp.array[wp.vec3],
+    offsets: wp.array[wp.int32],
+    neighbours: wp.array[wp.int32],
+    out: wp.array[wp.vec3],
+):
+    """Per vertex v: the sum of its neighbours' positions (the gather `relax_springs` does,
+    without the springs; a benchmark reference)."""
+    v = wp.tid()
+    acc = wp.vec3(0.0, 0.0, 0.0)
+    e = offsets[v]
+    while e < offsets[v + 1]:
+        acc += x[neighbours[e]]
+        e += 1
+    out[v] = acc
 
 
 @wp.kernel
@@ -638,9 +676,11 @@ def region_volumes(
     j = wp.tid()
     c = seg_rot[j] * seg_heads[j] + seg_trans[j]
     total = float(0.0)
-    for k in range(region_offsets[j], region_offsets[j + 1]):
+    k = region_offsets[j]
+    while k < region_offsets[j + 1]:
         f = region_faces[k]
         total += region_weights[k] * wp.dot(centroids[f] - c, area_vectors[f])
+        k += 1
     volumes[j] = total / 3.0
 
 
@@ -664,14 +704,18 @@ def restore_volume(
     A_u: each region's volume deficit spread over it as a smooth normal offset."""
     v = wp.tid()
     delta = float(0.0)
-    for k in range(vertex_region_offsets[v], vertex_region_offsets[v + 1]):
+    k = vertex_region_offsets[v]
+    while k < vertex_region_offsets[v + 1]:
         j = vertex_regions[k]
         delta += vertex_region_weights[k] * (rest_volumes[j] - volumes[j]) * inv_denominators[j]
+        k += 1
     p = x[v]
     if delta != 0.0:
         n = wp.vec3(0.0, 0.0, 0.0)
-        for k in range(vertex_face_offsets[v], vertex_face_offsets[v + 1]):
+        k = vertex_face_offsets[v]
+        while k < vertex_face_offsets[v + 1]:
             n += area_vectors[vertex_faces[k]]
+            k += 1
         p = p + (share * delta) * unit_or(n, n)
     out[v] = p
 

@@ -345,15 +345,26 @@ class Deformer:
         device: Warp device ("cpu" by default).
         anchors: `fitting.anchoring.Anchors` of the model; by default `model.anchors` when the
             model carries them, else computed here (`compute_anchors` with its defaults).
+        skip_rigid: relax only the vertices each Jacobi iteration can move
+            (`sim.relax_active`); the others keep their anchored points, as the full iteration
+            would up to float rounding. Off, or with inertia, every vertex is relaxed.
 
     The static arrays are uploaded once. `step` keeps the last two skin results for the
     inertia term; `reset` forgets them.
     """
 
-    def __init__(self, model, params: SimParams | None = None, device: str = "cpu", anchors=None):
+    def __init__(
+        self,
+        model,
+        params: SimParams | None = None,
+        device: str = "cpu",
+        anchors=None,
+        skip_rigid: bool = True,
+    ):
         import warp as wp
 
         from fitting.anchoring import box_scales, compute_anchors
+        from sim.relax_active import active_sets
 
         self.params = (params or SimParams()).validate()
         self.device = device
@@ -449,6 +460,8 @@ class Deformer:
         self._rect_c = wp.empty(mr, dtype=wp.vec3, device=device)
         self._rect_a = wp.empty(mr, dtype=wp.vec3, device=device)
         self._rect_b = wp.empty(mr, dtype=wp.vec3, device=device)
+        n_samples = (len(ext_sites) - m_count) * self.params.curve_samples
+        self._curve_samples = [wp.empty(n_samples, dtype=wp.vec3, device=device) for _ in range(3)]
 
         # Rest curves, by the same kernel: their frames define the slices' local coordinates
         # and their ends the references of the twist.
@@ -490,6 +503,24 @@ class Deformer:
         self._adj_off = arr(a.adjacency_offsets.astype(np.int32), wp.int32)
         self._adj = arr(a.adjacency.astype(np.int32), wp.int32)
         self._adj_rest = arr(a.adjacency_rest_lengths.astype(f32), float)
+        every = np.arange(self.n_vertices, dtype=np.int32)
+        if skip_rigid and self.params.inertia == 0.0:
+            bending = self._twist_parent if self.params.bone_twist_share > 0.0 else []
+            sets = active_sets(
+                a.kinds,
+                a.indices,
+                a.weights,
+                a.adjacency_offsets,
+                a.adjacency,
+                np.asarray(bending, dtype=np.int64),
+                self.params.iterations,
+            )
+        else:
+            sets = [every] * self.params.iterations
+        self.skips_rigid = any(len(k) < self.n_vertices for k in sets)
+        #: Vertex updates per frame in the relaxation, of iterations x vertices.
+        self.relax_updates = int(sum(len(k) for k in sets))
+        self._active = [arr(k, wp.int32) for k in sets]
         v = self.n_vertices
         rest_skin = np.asarray(model.skin_vertices, dtype=np.float64)
         faces = np.asarray(model.skin_faces, dtype=np.int32)
@@ -606,6 +637,7 @@ class Deformer:
                 self._lengths,
                 self._end_t_out,
                 self._end_u_out,
+                *self._curve_samples,
             ],
             device=self.device,
             record_cmd=record,
@@ -766,8 +798,9 @@ class Deformer:
             relax.append(
                 wp.launch(
                     relax_springs,
-                    dim=self.n_vertices,
+                    dim=len(self._active[it]),
                     inputs=[
+                        self._active[it],
                         current,
                         self._anchored,
                         predicted,
@@ -858,6 +891,9 @@ class Deformer:
             if name == "relax" and use_inertia and not self._has_history:
                 wp.copy(self._previous, self._anchored)
                 wp.copy(self._before, self._anchored)
+            if name == "relax" and self.skips_rigid:  # vertices an iteration skips stay anchored
+                for buffer in self._x[: min(p.iterations, 2)]:
+                    wp.copy(buffer, self._anchored)
             for cmd in launches:
                 cmd.launch()
             mark(name)

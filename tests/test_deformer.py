@@ -375,6 +375,27 @@ def test_same_inputs_give_the_same_bits(model, anchors, walk):
             assert np.array_equal(s.slice_axes, o.slice_axes)
 
 
+def test_skipping_rigid_vertices_changes_only_rounding(model, anchors, walk):
+    """Walk frames relaxed with and without `skip_rigid`: the same skin to 1e-5 m (float32
+    rounding), far fewer vertex updates, and the vertices no iteration updates sit bit for bit
+    at their anchored points (volume restoration off, so nothing moves them afterwards)."""
+    rots, trans = walk
+    for params in (SimParams(), SimParams(volume_restore=0.0)):
+        skip = Deformer(model, params, anchors=anchors)
+        every = Deformer(model, params, anchors=anchors, skip_rigid=False)
+        assert skip.skips_rigid and not every.skips_rigid
+        assert every.relax_updates == params.iterations * every.n_vertices
+        assert skip.relax_updates < 0.8 * every.relax_updates
+        never = np.setdiff1d(np.arange(skip.n_vertices), skip._active[-1].numpy())
+        assert len(never) > 1000  # the head, and the far side of hands and feet
+        for r, t in zip(rots, trans, strict=True):
+            a, b = skip.step(r, t), every.step(r, t)
+            assert np.abs(a.skin_points - b.skin_points).max() <= 1e-5
+            if params.volume_restore == 0.0:
+                assert np.array_equal(a.skin_points[never], a.anchored_points[never])
+    assert not Deformer(model, SimParams(inertia=0.5), anchors=anchors).skips_rigid
+
+
 def test_inertia_lags_then_settles(model, anchors):
     """The knee snapped to 90 degrees and held: with inertia the skin lags behind the
     inertia-free result at first (> 1 mm somewhere), and the gap shrinks as the pose is held."""
@@ -392,5 +413,8 @@ def test_bench_frame_reports_stages_and_lbs(model):
     report = bench_frame(model, None, 2)
     for key in ("step", "action_lines", "bulge", "anchor", "relax", "volume", "lbs"):
         assert report[f"{key}_ms_per_frame"] > 0.0, key
+    assert report["step_all_vertices_ms_per_frame"] > 0.0
+    assert report["gather_floor_ms_per_frame"] > 0.0
+    assert 0 < report["relax_vertex_updates"] < report["relax_vertex_updates_all"]
     assert report["step_over_lbs"] > 0.0 and report["n_vertices"] == len(model.skin_vertices)
     assert abs(sum(report["stage_shares"].values()) - 1.0) < 1e-9

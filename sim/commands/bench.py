@@ -280,8 +280,13 @@ def _per_frame_bench(ctx: BenchContext, module, function: str) -> dict:
     if not all(isinstance(r, dict) for r in reports):
         raise TypeError(f"{module.__name__}.{function}() must return a dict")
     details = {k: v for k, v in reports[-1].items() if not _is_timing(k)}
+    rows = rows_from_reports(reports)
+    if "step_over_lbs" in reports[0]:
+        ratio = statistics.median(float(r["step_over_lbs"]) for r in reports)
+        target = reports[0].get("target_step_over_lbs")
+        rows.append(row("step / lbs", "x", ratio, target, "<=" if target else None))
     return {
-        "rows": rows_from_reports(reports),
+        "rows": rows,
         "details": details | {"n_frames": FRAME_BENCH_FRAMES},
         "notes": [f"{FRAME_BENCH_FRAMES} frames per run"],
     }
