@@ -79,7 +79,10 @@ class AnchorParams:
     """
 
     k_nearest: int = 3
-    blend_width: float = 0.01
+    # 2 cm rather than 1: on the CMU walk the skin's RMS edge strain falls from 0.219 to 0.168
+    # (the seams between components crease less) while the elbow and knee volumes at 120
+    # degrees (0.94, 0.99) and the twisted wrist (0.99) stay; wider blends cost knee volume.
+    blend_width: float = 0.02
     min_box: float = 0.01
     end_box_fraction: float = 1.0
     max_extrapolation: float = 8.0

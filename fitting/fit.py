@@ -318,8 +318,12 @@ def fit_body(
 
 
 def fit_params_json(params: FitParams) -> dict:
-    """The parameters as stored in a FittedModel's metadata."""
-    return _plain(asdict(params))
+    """The parameters as stored in a FittedModel's metadata, with the anchoring's under
+    "anchoring" (the fit anchors with `AnchorParams()`), so that a cached fit made with other
+    defaults is recognised as stale."""
+    from fitting.anchoring import AnchorParams
+
+    return _plain(asdict(params)) | {"anchoring": _plain(asdict(AnchorParams()))}
 
 
 def _plain(value):

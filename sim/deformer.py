@@ -24,7 +24,8 @@ Input of a frame: every segment's rigid motion from its rest pose, p_world = R_j
 Measured on `john` at 120 degrees of flexion (material volume within 10 cm of the joint, as in
 tests/test_deformer.py; usd-core LBS 0.84 elbow, 0.79 knee): anchoring to joint-spanning muscle
 parts as well gives 0.80 / 0.79; skipping them (`fitting.anchoring`) 0.86 / 0.93; with the
-volume restoration (default) 0.94 / 1.02. A 90 degree wrist twist keeps 0.71 of the wrist
+volume restoration (default) 0.94 / 1.02 (0.94 / 0.99 with the 2 cm anchor blend of
+`fitting.anchoring.AnchorParams`). A 90 degree wrist twist keeps 0.71 of the wrist
 cross-section without the twist spreading, 0.99 with it (LBS 0.52). The wrap sites change these
 figures by less than 1 % (those parts are skipped); they keep the muscles themselves from
 cutting through bent joints (the long triceps lengthens 9.4 % instead of 7.5 % here).
