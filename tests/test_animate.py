@@ -181,3 +181,24 @@ def test_cli_writes_gif_and_per_frame_normals(john, tmp_path):
     stage = Usd.Stage.Open(str(out))
     mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/Body/Skin"))
     assert len(mesh.GetNormalsAttr().GetTimeSamples()) == 6
+
+
+def test_a_cached_fit_with_other_anchoring_defaults_is_refitted(john, tmp_path):
+    """The cache of a built-in body is reused only if its fit and anchoring parameters are
+    today's defaults: a cache written before the anchoring parameters were recorded (or with
+    other ones) is fitted again."""
+    import dataclasses
+
+    from fitting.fit import FitParams, fit_params_json
+    from sim.commands.animate import resolve_model
+
+    model, _ = john
+    assert model.metadata["fit_params"] == fit_params_json(FitParams())
+    assert "blend_width" in model.metadata["fit_params"]["anchoring"]
+    model.save(tmp_path / "john.fit.npz")
+    assert resolve_model("john", tmp_path)[1] == "cached"
+    old = {k: v for k, v in model.metadata["fit_params"].items() if k != "anchoring"}
+    stale = dataclasses.replace(model, metadata=model.metadata | {"fit_params": old})
+    stale.save(tmp_path / "john.fit.npz")
+    refit, how = resolve_model("john", tmp_path)
+    assert how == "fitted" and refit.metadata["fit_params"] == fit_params_json(FitParams())
