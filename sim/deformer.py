@@ -17,9 +17,9 @@ Input of a frame: every segment's rigid motion from its rest pose, p_world = R_j
    segments in `TWIST_CHILDREN` spread their child's twist along their length, as the forearm
    turns with the hand;
 4. `iterations` Jacobi relaxations of the edge and anchor springs (plus inertia if asked);
-5. volume restoration around the joints (`joint_regions`), beyond the paper: rigid pieces
-   hinged at a joint centre lose volume inside the bend, so each joint region's deficit is
-   given back as a smooth offset along the skin normals.
+5. volume restoration around the limb joints (`joint_regions`, `VOLUME_JOINTS`), beyond the
+   paper: rigid pieces hinged at a joint centre lose volume inside the bend, so each joint
+   region's deficit is given back as a smooth offset along the skin normals.
 
 Measured on `john` at 120 degrees of flexion (material volume within 10 cm of the joint, as in
 tests/test_deformer.py; usd-core LBS 0.84 elbow, 0.79 knee): anchoring to joint-spanning muscle
@@ -41,6 +41,17 @@ import numpy as np
 from scenes.errors import InputError
 
 BELLY_PROFILES = ("sine", "uniform")
+#: The joints whose skin region the volume restoration keeps (by the child segment's name: the
+#: shoulders, elbows, wrists, hips, knees and ankles). Only the limb hinges: restoring the spine
+#: and neck regions too inflated the face and the trunk by normal offsets where no volume was
+#: lost (CMU walk and run, frames 1-120: RMS edge strain 0.167 / 0.174 with every joint, 0.147
+#: / 0.157 with these; whole-body max |V/V0 - 1| 0.047 / 0.042 and 0.043 / 0.035; the knee and
+#: elbow region ratios unchanged).
+VOLUME_JOINTS = tuple(
+    f"{side}{seg}"
+    for side in ("Left", "Right")
+    for seg in ("Arm", "ForeArm", "Hand", "UpLeg", "Leg", "Foot")
+)
 #: Newton steps of the volume-keeping bulge factor (`sim.deform_kernels.bulge_factors`).
 BULGE_NEWTON_STEPS = 4
 
@@ -297,21 +308,29 @@ def csr(rows: np.ndarray, cols: np.ndarray, values: np.ndarray, n_rows: int):
     )
 
 
-def joint_regions(vertices: np.ndarray, faces: np.ndarray, heads: np.ndarray, radius: float):
+def joint_regions(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    heads: np.ndarray,
+    radius: float,
+    joints: np.ndarray | None = None,
+):
     """The skin around each joint, for the volume restoration.
 
     Vertex weight w_vj = (1 - (d / radius)^2)^2 for rest distance d < radius to joint j's centre
-    (joints whose centre repeats an earlier joint's within 1 cm are left out); a face's weight
-    is the mean of its vertices'. Returns (region CSR over faces: offsets (J+1,), faces,
-    weights), (vertex CSR over regions: offsets (V+1,), joints, weights), (vertex-face CSR:
-    offsets (V+1,), faces) and the rest denominators sum_v w_vj^2 A_v (J,) (A_v a third of the
-    area of the faces around v)."""
+    (only joints with `joints[j]` true, (J,) bool, all if None; joints whose centre repeats an
+    earlier joint's within 1 cm are left out); a face's weight is the mean of its vertices'.
+    Returns (region CSR over faces: offsets (J+1,), faces, weights), (vertex CSR over regions:
+    offsets (V+1,), joints, weights), (vertex-face CSR: offsets (V+1,), faces) and the rest
+    denominators sum_v w_vj^2 A_v (J,) (A_v a third of the area of the faces around v)."""
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
     j_count, v_count = len(heads), len(v)
-    keep = np.ones(j_count, dtype=bool)
-    for j in range(1, j_count):
-        keep[j] = np.min(np.linalg.norm(heads[:j] - heads[j], axis=1)) >= 0.01
+    keep = np.ones(j_count, dtype=bool) if joints is None else np.asarray(joints, bool).copy()
+    for j in range(j_count):
+        earlier = np.flatnonzero(keep[:j])
+        if keep[j] and len(earlier):
+            keep[j] = np.min(np.linalg.norm(heads[earlier] - heads[j], axis=1)) >= 0.01
     dist = np.linalg.norm(v[:, None, :] - heads[None, :, :], axis=2)  # (V, J), J = 31
     w = np.where((dist < radius) & keep[None], (1.0 - (dist / radius) ** 2) ** 2, 0.0)
     vi, ji = np.nonzero(w)
@@ -365,7 +384,7 @@ class Deformer:
         import warp as wp
 
         from fitting.anchoring import box_scales, compute_anchors
-        from sim.relax_active import active_sets
+        from sim.relax_active import active_sets, rigid_distances
 
         self.params = (params or SimParams()).validate()
         self.device = device
@@ -505,17 +524,17 @@ class Deformer:
         self._adj = arr(a.adjacency.astype(np.int32), wp.int32)
         self._adj_rest = arr(a.adjacency_rest_lengths.astype(f32), float)
         every = np.arange(self.n_vertices, dtype=np.int32)
+        bending = self._twist_parent if self.params.bone_twist_share > 0.0 else []
+        rings = rigid_distances(
+            a.kinds,
+            a.indices,
+            a.weights,
+            a.adjacency_offsets,
+            a.adjacency,
+            np.asarray(bending, dtype=np.int64),
+        )
         if skip_rigid and self.params.inertia == 0.0:
-            bending = self._twist_parent if self.params.bone_twist_share > 0.0 else []
-            sets = active_sets(
-                a.kinds,
-                a.indices,
-                a.weights,
-                a.adjacency_offsets,
-                a.adjacency,
-                np.asarray(bending, dtype=np.int64),
-                self.params.iterations,
-            )
+            sets = active_sets(rings, self.params.iterations)
         else:
             sets = [every] * self.params.iterations
         self.skips_rigid = any(len(k) < self.n_vertices for k in sets)
@@ -526,7 +545,11 @@ class Deformer:
         rest_skin = np.asarray(model.skin_vertices, dtype=np.float64)
         faces = np.asarray(model.skin_faces, dtype=np.int32)
         regions, vert_regions, vert_faces, denom = joint_regions(
-            rest_skin, faces, heads, self.params.volume_radius
+            rest_skin,
+            faces,
+            heads,
+            self.params.volume_radius,
+            joints=np.isin(names, VOLUME_JOINTS),
         )
         self._faces = arr(faces.ravel(), wp.int32)
         self._region = [arr(regions[0], wp.int32), arr(regions[1], wp.int32)]

@@ -65,18 +65,22 @@ def seed_distances(labels: np.ndarray, offsets: np.ndarray, neighbours: np.ndarr
     return dist
 
 
-def active_sets(
+def rigid_distances(
     kinds: np.ndarray,
     indices: np.ndarray,
     weights: np.ndarray,
     offsets: np.ndarray,
     neighbours: np.ndarray,
     bending_segments: np.ndarray,
-    iterations: int,
-) -> list[np.ndarray]:
-    """The vertices iteration k = 1..iterations updates: a list of sorted (N_k,) int32 arrays,
-    N_k non-decreasing in k (module docstring). Arguments as for `rigid_labels` plus the
+) -> np.ndarray:
+    """(V,) int64 edge rings from each vertex to the nearest vertex that can deform (0 for
+    those; `seed_distances` of `rigid_labels`). Arguments as for `rigid_labels` plus the
     skin's CSR adjacency (offsets (V+1,), neighbours (2E,))."""
     labels = rigid_labels(kinds, indices, weights, bending_segments)
-    dist = seed_distances(labels, np.asarray(offsets, np.int64), np.asarray(neighbours, np.int64))
-    return [np.flatnonzero(dist < k).astype(np.int32) for k in range(1, iterations + 1)]
+    return seed_distances(labels, np.asarray(offsets, np.int64), np.asarray(neighbours, np.int64))
+
+
+def active_sets(distances: np.ndarray, iterations: int) -> list[np.ndarray]:
+    """The vertices iteration k = 1..iterations updates, from `rigid_distances`: a list of
+    sorted (N_k,) int32 arrays, N_k non-decreasing in k (module docstring)."""
+    return [np.flatnonzero(distances < k).astype(np.int32) for k in range(1, iterations + 1)]

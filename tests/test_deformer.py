@@ -418,3 +418,24 @@ def test_bench_frame_reports_stages_and_lbs(model):
     assert 0 < report["relax_vertex_updates"] < report["relax_vertex_updates_all"]
     assert report["step_over_lbs"] > 0.0 and report["n_vertices"] == len(model.skin_vertices)
     assert abs(sum(report["stage_shares"].values()) - 1.0) < 1e-9
+
+
+def test_volume_regions_are_the_limb_joints_only(model):
+    """The volume restoration's regions: the knee and elbow have skin around them, the neck
+    and head none (restoring there inflated the face, `VOLUME_JOINTS`); without the mask every
+    joint gets its region."""
+    from sim.deformer import VOLUME_JOINTS, joint_regions
+
+    names = list(model.joint_names)
+    mask = np.isin(names, VOLUME_JOINTS)
+    assert mask.sum() == 12
+    args = (model.skin_vertices, model.skin_faces, model.joint_heads, 0.12)
+    (offsets, _, _), (_, v_joints, _), _, denom = joint_regions(*args, joints=mask)
+    faces_per_joint = np.diff(offsets)
+    for name in ("LeftLeg", "RightForeArm", "LeftHand", "RightFoot"):
+        assert faces_per_joint[names.index(name)] > 100, name
+    for name in ("Neck", "Head", "Spine1", "Hips"):
+        assert faces_per_joint[names.index(name)] == 0 and denom[names.index(name)] == 0, name
+    assert set(np.unique(v_joints)) <= set(np.flatnonzero(mask))
+    (all_offsets, _, _), _, _, _ = joint_regions(*args)
+    assert np.diff(all_offsets)[names.index("Head")] > 100

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sim.relax_active import active_sets, rigid_labels, seed_distances
+from sim.relax_active import active_sets, rigid_distances, rigid_labels, seed_distances
 
 BONE, MUSCLE = 0, 1
 
@@ -43,7 +43,8 @@ def test_distances_and_sets_grow_one_ring_per_iteration_from_a_muscle_vertex():
     labels = rigid_labels(kinds, seg, w, np.array([], dtype=np.int64))
     # Vertex 1 is a seed too: its edge to the muscle vertex changes length in the first step.
     assert seed_distances(labels, offsets, neighbours).tolist() == [0, *range(9)]
-    sets = active_sets(kinds, seg, w, offsets, neighbours, np.array([], dtype=np.int64), 3)
+    rings = rigid_distances(kinds, seg, w, offsets, neighbours, np.array([], dtype=np.int64))
+    sets = active_sets(rings, 3)
     assert [s.tolist() for s in sets] == [[0, 1], [0, 1, 2], [0, 1, 2, 3]]
     assert all(s.dtype == np.int32 for s in sets)
 
@@ -58,7 +59,8 @@ def test_a_seam_between_two_segments_seeds_both_sides():
 def test_a_bending_segment_makes_every_vertex_active_and_no_seed_means_none():
     offsets, neighbours = _path(6)
     kinds, seg, w = _slots([[3]] * 6)
-    bending = active_sets(kinds, seg, w, offsets, neighbours, np.array([3]), 2)
+    bending = active_sets(rigid_distances(kinds, seg, w, offsets, neighbours, np.array([3])), 2)
     assert [len(s) for s in bending] == [6, 6]
-    rigid = active_sets(kinds, seg, w, offsets, neighbours, np.array([], dtype=np.int64), 2)
+    none = np.array([], dtype=np.int64)
+    rigid = active_sets(rigid_distances(kinds, seg, w, offsets, neighbours, none), 2)
     assert [len(s) for s in rigid] == [0, 0]
