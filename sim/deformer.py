@@ -94,7 +94,10 @@ class SimParams:
         min_area_scale: smallest slice area scale a stretched muscle may reach, in (0, 1].
     """
 
-    edge_stiffness: float = 0.3
+    # 1 rather than 0.3: on the CMU walk (frames 1-60) the RMS edge strain falls from 0.147
+    # to 0.120 (usd-core LBS: 0.124) while the skin stays within 2.5 mm RMS of its anchors
+    # and the elbow / knee / wrist figures hold (0.94 / 0.98 / 1.00).
+    edge_stiffness: float = 1.0
     anchor_stiffness: float = 1.0
     iterations: int = 10
     bulge_gain: float = 1.0
