@@ -374,3 +374,35 @@ def test_run_metrics_of_a_rigid_clip(john):
         assert out[f"{key}_section_ratio"] == pytest.approx(1.0, abs=EXACT), key
     assert out["jitter_ratio"] == pytest.approx(1.0, abs=EXACT)
     assert out["frame_median_ms"] == pytest.approx(2.0)
+
+
+def test_frame_blocks_change_no_result(john, monkeypatch):
+    """The clip-wide metrics work FRAME_BLOCK frames at a time: with blocks of 3 frames (7
+    frames: blocks of 3, 3 and 1) every metric equals its value in one block, for float64
+    points and for float32 ones (a Deformer's, converted block by block)."""
+    rng = np.random.default_rng(3)
+    rest = john.vertices
+    points = rest[None] + 0.004 * rng.normal(size=(7, *rest.shape))
+    anchored = points + 0.001 * rng.normal(size=points.shape)
+    ref = M.triangle_normals(rest, john.faces)[0]
+
+    def every_metric(pts):
+        return [
+            M.mesh_volumes(pts, john.faces),
+            M.edge_strains(pts, rest, john.faces),
+            M.edge_strain(pts, rest, john.faces)["p99"],
+            M.triangle_normals(pts, john.faces),
+            M.flipped_fraction(pts, john.faces, ref, rest_points=rest)["fraction"],
+            M.second_difference_rms(pts),
+            M.anchor_residual(pts, anchored)["rms"],
+        ]
+
+    monkeypatch.setattr(M, "FRAME_BLOCK", 1000)
+    whole = every_metric(points)
+    as_float32 = every_metric(points.astype(np.float32))
+    monkeypatch.setattr(M, "FRAME_BLOCK", 3)
+    for blocked, one in zip(every_metric(points), whole, strict=True):
+        np.testing.assert_allclose(blocked, one, rtol=1e-12, atol=0.0)
+    for blocked, one in zip(every_metric(points.astype(np.float32)), as_float32, strict=True):
+        np.testing.assert_allclose(blocked, one, rtol=1e-12, atol=0.0)
+    assert whole[4] > 0.0 and whole[6] > 0.0  # the noise flips triangles and leaves residuals
