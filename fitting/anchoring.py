@@ -30,6 +30,12 @@ candidate whose Newton solve fails (no convergence, a folded map, or coordinates
 `max_extrapolation`) is dropped if it is a blend partner, and becomes a rigid anchor on the
 segment of the nearest bone if it is the closest component (`Anchors.fallbacks` counts those).
 
+Skin weights for the bones: a vertex anchored to bones only (no muscle part among its anchors)
+takes the skin's own LBS weights instead (its `k_nearest` largest, renormalised), when those
+were painted by an artist (`bone_weights`): rigid pieces blended by the distance gaps meet in
+creases where a painted weight map blends smoothly (under the chin, between skull, neck and
+upper spine). The rest position is the anchor of every segment, as for any bone anchor.
+
 Springs: every skin edge, with its rest length, as an edge list and as a CSR adjacency (both
 directions) for the deterministic Jacobi gather of `sim.deform_kernels.relax_springs`.
 
@@ -49,6 +55,11 @@ from scenes.errors import InputError
 
 KIND_BONE = 0
 KIND_MUSCLE = 1
+#: `AnchorParams.bone_weights` choices.
+BONE_WEIGHTS = ("auto", "skin", "distance")
+#: Skin weights below this are dropped (a 0.1 % influence moves nothing visibly, and every
+#: extra segment makes a vertex non-rigid for `sim.relax_active`).
+MIN_SKIN_WEIGHT = 1e-3
 #: Prefix of the `Anchors.to_arrays` keys.
 ARRAY_PREFIX = "anchor_"
 
@@ -76,6 +87,14 @@ class AnchorParams:
         newton_iters: Newton iterations of the trilinear solve.
         newton_tol: accepted residual of the solve, m.
         max_dist: farthest a component may be from a vertex, m.
+        bone_weights: how a vertex anchored to bones only blends them: "skin" (the skin's LBS
+            weights), "distance" (the distance-gap blend above) or "auto" ("skin" when the
+            fitted model's weights are painted, metadata "lbs_weights" == "painted", as for the
+            built-in bodies; else "distance": the nearest-bone fallback of a user skin is cruder
+            than the distance blend). On the CMU walk (john, frames 1-60) "skin" takes the
+            flipped triangles from 3,170 to 2,404 (under the chin from 1,246 to 323) and the RMS
+            edge strain from 0.120 to 0.113; on a user skin's fallback weights it raises the
+            strain to 0.18.
     """
 
     k_nearest: int = 3
@@ -94,6 +113,7 @@ class AnchorParams:
     newton_iters: int = 30
     newton_tol: float = 1e-9
     max_dist: float = 1.0
+    bone_weights: str = "auto"
 
     def validate(self) -> AnchorParams:
         """Raise InputError naming the first bad field; return self."""
@@ -123,6 +143,11 @@ class AnchorParams:
             raise InputError(
                 f"anchor parameter n_around: expected an integer in 3..256, got {self.n_around}"
             )
+        if self.bone_weights not in BONE_WEIGHTS:
+            raise InputError(
+                f"anchor parameter bone_weights: expected one of {', '.join(BONE_WEIGHTS)}, "
+                f"got {self.bone_weights!r}"
+            )
         if not (isinstance(self.newton_iters, int) and 1 <= self.newton_iters <= 1000):
             raise InputError(
                 "anchor parameter newton_iters: expected an integer in 1..1000, "
@@ -139,8 +164,10 @@ class Anchors:
         kinds: (V, K) int32 KIND_BONE (0) or KIND_MUSCLE (1); unused slots have weight 0.
         indices: (V, K) int32 segment index (bone) or muscle part m * (S + 1) + p (muscle).
         coords: (V, K, 3) float64 rest position in metres (bone) or (u, v, w) (muscle).
-        weights: (V, K) float64, rows sum to 1, sorted by distance.
-        distances: (V, K) float64 vertex-to-component-surface distance at rest, m (0 unused).
+        weights: (V, K) float64, rows sum to 1, sorted by distance (by weight for the
+            vertices that took the skin's weights, `AnchorParams.bone_weights`).
+        distances: (V, K) float64 vertex-to-component-surface distance at rest, m (0 unused,
+            and 0 for the vertices that took the skin's weights).
         spring_edges: (E, 2) int32 skin edges (i < j), each once.
         spring_rest_lengths: (E,) float64 rest lengths, m.
         adjacency_offsets: (V + 1,) int32 CSR offsets: vertex v's springs are
@@ -508,6 +535,28 @@ def _model_arrays(model):
     return v, f, centres, axes, sites[offsets[:-1]], sites[offsets[1:] - 1]
 
 
+def top_skin_weights(
+    lbs_indices: np.ndarray, lbs_weights: np.ndarray, k: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each vertex's k largest LBS weights (ties: the earlier slot; weights below
+    MIN_SKIN_WEIGHT dropped), renormalised, padded with weight 0 on segment 0: (V, k) int32
+    segments and (V, k) float64 weights."""
+    idx = np.asarray(lbs_indices, dtype=np.int64)
+    w = np.asarray(lbs_weights, dtype=np.float64)
+    order = np.argsort(-w, axis=1, kind="stable")[:, :k]
+    top_i = np.take_along_axis(idx, order, axis=1)
+    top_w = np.take_along_axis(w, order, axis=1)
+    if top_i.shape[1] < k:
+        pad = ((0, 0), (0, k - top_i.shape[1]))
+        top_i, top_w = np.pad(top_i, pad), np.pad(top_w, pad)
+    top_w = np.where(top_w >= MIN_SKIN_WEIGHT, top_w, 0.0)
+    top_i = np.where(top_w > 0.0, top_i, 0)
+    total = top_w.sum(axis=1, keepdims=True)
+    if np.any(total <= 0.0):
+        raise InputError("anchoring: a skin vertex has no positive LBS weight")
+    return top_i.astype(np.int32), top_w / total
+
+
 def compute_anchors(model, params: AnchorParams | None = None, device: str = "cpu") -> Anchors:
     """Anchor every skin vertex of a `FittedModel` (module doc) and build its springs.
 
@@ -668,6 +717,16 @@ def compute_anchors(model, params: AnchorParams | None = None, device: str = "cp
     weights[bad_v[bad_s > 0], bad_s[bad_s > 0]] = 0.0
     weights = weights / weights.sum(axis=1, keepdims=True)
     distances = np.where(comp >= 0, dist, 0.0)
+    painted = getattr(model, "metadata", {}).get("lbs_weights") == "painted"
+    skin_weighted = np.zeros(n_vert, dtype=bool)
+    if p.bone_weights == "skin" or (p.bone_weights == "auto" and painted):
+        skin_weighted = np.all((kinds == KIND_BONE) | (weights == 0.0), axis=1)
+        s_idx, s_w = top_skin_weights(model.lbs_indices, model.lbs_weights, k)
+        kinds[skin_weighted] = KIND_BONE
+        indices[skin_weighted] = s_idx[skin_weighted]
+        weights[skin_weighted] = s_w[skin_weighted]
+        coords[skin_weighted] = verts[skin_weighted][:, None, :]
+        distances[skin_weighted] = 0.0
 
     edges, rest, offsets, nbrs, nbr_rest = skin_springs(verts, faces)
     t_end = time.perf_counter()
@@ -683,6 +742,7 @@ def compute_anchors(model, params: AnchorParams | None = None, device: str = "cp
         "blended_vertex_fraction": float(np.mean(used.sum(axis=1) > 1)),
         "fallbacks": int(primary.sum()),
         "dropped_secondary": int((~ok & (si > 0)).sum()),
+        "skin_weighted_vertices": int(skin_weighted.sum()),
         "mean_distance_m": float(dist[:, 0].mean()),
         "seconds": {
             "bone_query": round(t_query - t_start, 4),

@@ -270,6 +270,7 @@ def fit_body(
         "body_map": dict(placement.body_map),
         "versions": _versions(),
         "macros": dict(body.macros),
+        "lbs_weights": "painted" if body.lbs_painted else "nearest_bone",
     }
     sk = body.skeleton
     model = FittedModel(

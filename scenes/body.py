@@ -104,6 +104,8 @@ class Body:
         landmarks: extra named skin points beyond the 31 joints, metres: for built-in bodies the
             centre of every MakeHuman joint cube (e.g. "joint-l-finger-2-3", "joint-l-toe-3-4"),
             which the fit uses to place finger and toe bones; empty for user skins.
+        lbs_painted: the LBS weights were painted by an artist (MakeHuman's cmu_mb weights),
+            not the `nearest_bone_weights` fallback of user skins.
     """
 
     name: str
@@ -115,6 +117,7 @@ class Body:
     macros: dict[str, float] = field(default_factory=dict)
     source: str = ""
     landmarks: dict[str, np.ndarray] = field(default_factory=dict)
+    lbs_painted: bool = True
 
     def __post_init__(self) -> None:
         v, f = self.vertices, self.faces
@@ -543,6 +546,7 @@ def load_user_body(
         skeleton=skeleton,
         lbs_indices=indices,
         lbs_weights=weights,
+        lbs_painted=False,
         macros={},
         source=str(mesh_path),
         landmarks=landmarks,

@@ -34,12 +34,14 @@ def model():
 
 @pytest.fixture(scope="module")
 def anchors(model):
-    return compute_anchors(model)
+    """The distance blend everywhere (the defaults give bone-only vertices the skin's weights
+    on a built-in body: `test_bone_only_vertices_take_the_painted_skin_weights`)."""
+    return compute_anchors(model, AnchorParams(bone_weights="distance"))
 
 
 @pytest.fixture(scope="module")
 def anchors1(model):
-    return compute_anchors(model, AnchorParams(k_nearest=1))
+    return compute_anchors(model, AnchorParams(k_nearest=1, bone_weights="distance"))
 
 
 def _rectangles(model, anchors):
@@ -232,8 +234,41 @@ def test_anchors_round_trip_as_plain_arrays(anchors, tmp_path):
         ({"n_around": 2}, "n_around"),
         ({"newton_iters": 0}, "newton_iters"),
         ({"min_semi_axis": -1.0}, "min_semi_axis"),
+        ({"bone_weights": "painted"}, "bone_weights"),
     ],
 )
 def test_bad_anchor_params_name_the_field(change, field):
     with pytest.raises(InputError, match=field):
         AnchorParams(**change).validate()
+
+
+def test_bone_only_vertices_take_the_painted_skin_weights(model, anchors):
+    """By default ("auto"), on a built-in body (painted MakeHuman weights) a vertex anchored to
+    bones only takes the skin's largest LBS weights; the others keep the distance blend, the
+    rest skin is reproduced, and a model whose weights are the nearest-bone fallback keeps the
+    distance blend throughout."""
+    import dataclasses
+
+    from fitting.anchoring import MIN_SKIN_WEIGHT, top_skin_weights
+
+    assert model.metadata["lbs_weights"] == "painted"
+    auto = compute_anchors(model)
+    bone_only = np.all((anchors.kinds == KIND_BONE) | (anchors.weights == 0), axis=1)
+    assert auto.stats["skin_weighted_vertices"] == bone_only.sum() > 1000
+    idx, w = top_skin_weights(model.lbs_indices, model.lbs_weights, auto.k_nearest)
+    assert np.array_equal(auto.weights[bone_only], w[bone_only])
+    assert np.array_equal(auto.indices[bone_only], idx[bone_only])
+    assert (auto.kinds[bone_only] == KIND_BONE).all()
+    assert np.array_equal(auto.weights[~bone_only], anchors.weights[~bone_only])
+    used = w[bone_only] > 0
+    assert (w[bone_only][used] >= MIN_SKIN_WEIGHT).all()
+    rects = _rectangles(model, auto)
+    assert np.abs(evaluate_anchors(auto, *rects) - model.skin_vertices).max() <= 1e-9
+
+    user_like = dataclasses.replace(
+        model, metadata=model.metadata | {"lbs_weights": "nearest_bone"}
+    )
+    fallback = compute_anchors(user_like)
+    assert fallback.stats["skin_weighted_vertices"] == 0
+    assert np.array_equal(fallback.weights, anchors.weights)
+    assert np.array_equal(fallback.indices, anchors.indices)
