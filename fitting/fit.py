@@ -23,6 +23,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from fitting.anchoring import AnchorParams
 from scenes.errors import InputError
 
 MORPH_METHODS = ("direct", "iterative")
@@ -42,6 +43,8 @@ class FitParams:
         belly_profile: PCSA slice profile along the muscle ("sine" or "uniform").
         cross_scale_override: segment name -> cross-axis bone scale replacing LS/LC.
         fit_bones_inside: correct bone placement so bones lie inside the skin.
+        anchoring: how the skin is anchored (`fitting.anchoring.AnchorParams`; `--set
+            anchoring.blend_width=0.03` on the command line).
     """
 
     cross_ratio: float = 0.4
@@ -53,6 +56,7 @@ class FitParams:
     belly_profile: str = "sine"
     cross_scale_override: dict[str, float] = field(default_factory=dict)
     fit_bones_inside: bool = True
+    anchoring: AnchorParams = field(default_factory=AnchorParams)
 
     def validate(self) -> FitParams:
         """Raise InputError naming the first bad field; return self."""
@@ -75,6 +79,9 @@ class FitParams:
                 f"fit parameter morph_method: expected one of {', '.join(MORPH_METHODS)}, "
                 f"got {self.morph_method!r}"
             )
+        if not isinstance(self.anchoring, AnchorParams):
+            raise InputError("fit parameter anchoring: expected AnchorParams")
+        self.anchoring.validate()
         return self
 
 
@@ -312,19 +319,17 @@ def fit_body(
         metadata=metadata,
     )
     stage("anchor")
-    anchors = compute_anchors(model, device=device)
+    anchors = compute_anchors(model, params.anchoring, device=device)
     done("anchor")
     metadata["stage_seconds"] = {k: round(v, 4) for k, v in times.items()}
     return dataclasses.replace(model, anchors=anchors)
 
 
 def fit_params_json(params: FitParams) -> dict:
-    """The parameters as stored in a FittedModel's metadata, with the anchoring's under
-    "anchoring" (the fit anchors with `AnchorParams()`), so that a cached fit made with other
-    defaults is recognised as stale."""
-    from fitting.anchoring import AnchorParams
-
-    return _plain(asdict(params)) | {"anchoring": _plain(asdict(AnchorParams()))}
+    """The parameters as stored in a FittedModel's metadata (the anchoring's under
+    "anchoring"), so that a cached fit made with other parameters or defaults is recognised as
+    stale."""
+    return _plain(asdict(params))
 
 
 def _plain(value):

@@ -33,8 +33,13 @@ def john_files(tmp_path_factory):
 
 
 def test_fit_builtin_body_writes_model_mjcf_and_report(tmp_path):
+    """A fit with an anchoring parameter set from the command line: model, MJCF and report;
+    the model records the parameter and its anchors follow it (the distance blend only)."""
+    from fitting.fitted_model import load_fitted_model
+
     result = _fit(
-        "--body", "john", "-o", tmp_path / "john.fit.npz", "--report", tmp_path / "r.json"
+        *("--body", "john", "-o", tmp_path / "john.fit.npz", "--report", tmp_path / "r.json"),
+        *("--set", "anchoring.bone_weights=distance"),
     )
     assert result.returncode == 0, result.stderr
     assert (tmp_path / "john.fit.npz").stat().st_size > 1_000_000
@@ -42,6 +47,10 @@ def test_fit_builtin_body_writes_model_mjcf_and_report(tmp_path):
     report = json.loads((tmp_path / "r.json").read_text())
     assert report["criteria"]["muscle_samples_in_skin"]["fraction"] == 1.0
     assert "stage seconds" in result.stdout
+    model = load_fitted_model(tmp_path / "john.fit.npz")
+    assert model.metadata["fit_params"]["anchoring"]["bone_weights"] == "distance"
+    bone_only = np.all((model.anchors.kinds == 0) | (model.anchors.weights == 0), axis=1)
+    assert (model.anchors.distances[bone_only, 0] > 0).all()  # not the skin's weights
 
 
 def _expect_clean_failure(result, tmp_path, *words):

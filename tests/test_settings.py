@@ -34,6 +34,10 @@ def test_values_take_each_fields_type():
         ("morph_method=magic", "morph_method"),
         ("fit_bones_inside=perhaps", "expected bool"),
         ("cross_scale_override=LeftUpLeg", "key:number"),
+        ("anchoring.nope=1", "known: .*anchoring.blend_width"),
+        ("anchoring.blend_width=wide", r"--set anchoring\.blend_width=wide: expected float"),
+        ("anchoring.bone_weights=paint", "bone_weights"),
+        ("anchoring.k_nearest=0", "k_nearest"),
     ],
 )
 def test_bad_settings_name_the_parameter(item, message):
@@ -44,3 +48,14 @@ def test_bad_settings_name_the_parameter(item, message):
 def test_assignment_needs_an_equals_sign():
     with pytest.raises(InputError, match="NAME=VALUE"):
         parse_assignments(["fat_margin"])
+
+
+def test_anchoring_parameters_are_set_through_their_dotted_names():
+    params = apply_settings(
+        FitParams(),
+        parse_assignments(
+            ["anchoring.blend_width=0.03", "anchoring.bone_weights=distance", "n_rays=24"]
+        ),
+    )
+    assert params.anchoring.blend_width == 0.03 and params.anchoring.bone_weights == "distance"
+    assert params.n_rays == 24 and params.anchoring.k_nearest == FitParams().anchoring.k_nearest

@@ -45,14 +45,37 @@ def _convert(name: str, value: str, kind) -> object:
     raise InputError(f"--set {name}: a parameter of type {kind} cannot be set from the CLI")
 
 
+def settable_names(params) -> list[str]:
+    """Field names of the dataclass `params`, a nested dataclass field's as `field.sub`."""
+    out = []
+    for f in dataclasses.fields(params):
+        value = getattr(params, f.name)
+        if dataclasses.is_dataclass(value):
+            out += [f"{f.name}.{sub}" for sub in settable_names(value)]
+        else:
+            out.append(f.name)
+    return out
+
+
 def apply_settings(params, assignments: dict[str, str]):
-    """A copy of the dataclass `params` with `assignments` converted to each field's type,
-    validated with `params.validate()`. Unknown names are listed with the known ones."""
-    hints = typing.get_type_hints(type(params))
-    known = [f.name for f in dataclasses.fields(params)]
+    """A copy of the dataclass `params` with `assignments` converted to each field's type
+    (`outer.inner` names a field of a nested dataclass field), validated with
+    `params.validate()`. Unknown names are listed with the known ones."""
+    known = settable_names(params)
+    nested: dict[str, dict[str, str]] = {}
     changes = {}
+    hints = typing.get_type_hints(type(params))
     for name, value in assignments.items():
         if name not in known:
             raise InputError(f"--set {name}: unknown parameter; known: {', '.join(known)}")
-        changes[name] = _convert(name, value, hints[name])
+        outer, dot, inner = name.partition(".")
+        if dot:
+            nested.setdefault(outer, {})[inner] = value
+        else:
+            changes[name] = _convert(name, value, hints[name])
+    for outer, inner in nested.items():
+        try:
+            changes[outer] = apply_settings(getattr(params, outer), inner)
+        except InputError as err:  # name the field as the user wrote it
+            raise InputError(str(err).replace("--set ", f"--set {outer}.", 1)) from None
     return dataclasses.replace(params, **changes).validate()
