@@ -16,7 +16,8 @@ Input of a frame: every segment's rigid motion from its rest pose, p_world = R_j
 3. anchoring: every skin vertex from its hexahedra and segments (`fitting.anchoring`); the
    segments in `TWIST_CHILDREN` spread their child's twist along their length, as the forearm
    turns with the hand;
-4. `iterations` Jacobi relaxations of the edge and anchor springs (plus inertia if asked);
+4. `iterations` Jacobi relaxations of the edge and anchor springs (plus inertia if asked), each
+   over the vertices it can move (`sim.relax_active`);
 5. volume restoration around the limb joints (`joint_regions`, `VOLUME_JOINTS`), beyond the
    paper: rigid pieces hinged at a joint centre lose volume inside the bend, so each joint
    region's deficit is given back as a smooth offset along the skin normals.
@@ -24,9 +25,10 @@ Input of a frame: every segment's rigid motion from its rest pose, p_world = R_j
 Measured on `john` at 120 degrees of flexion (material volume within 10 cm of the joint, as in
 tests/test_deformer.py; usd-core LBS 0.84 elbow, 0.79 knee): anchoring to joint-spanning muscle
 parts as well gives 0.80 / 0.79; skipping them (`fitting.anchoring`) 0.86 / 0.93; with the
-volume restoration (default) 0.94 / 1.02 (0.94 / 0.99 with the 2 cm anchor blend of
-`fitting.anchoring.AnchorParams`). A 90 degree wrist twist keeps 0.71 of the wrist
-cross-section without the twist spreading, 0.99 with it (LBS 0.52). The wrap sites change these
+volume restoration 0.94 / 1.02 with the first defaults; with the current ones (2 cm anchor blend,
+painted skin weights on bone-only vertices, edge_stiffness 1) 0.94 / 0.98. A 90 degree wrist
+twist keeps 0.71 of the wrist cross-section without the twist spreading, 0.99 with it (now
+1.00; LBS 0.52). The wrap sites change these
 figures by less than 1 % (those parts are skipped); they keep the muscles themselves from
 cutting through bent joints (the long triceps lengthens 9.4 % instead of 7.5 % here).
 """
