@@ -430,10 +430,10 @@ def bulge_factors(
         while step < newton_steps and v[1] > 0.0:
             b_next = b - (v[0] - target) / v[1]
             step += 1
-            if b_next == b or step == newton_steps:
-                b = b_next
-                break
+            settled = b_next == b or step == newton_steps
             b = b_next
+            if settled:
+                break
             v = muscle_volume(
                 base,
                 n_slices,

@@ -528,24 +528,24 @@ class Deformer:
         self._adj_off = arr(a.adjacency_offsets.astype(np.int32), wp.int32)
         self._adj = arr(a.adjacency.astype(np.int32), wp.int32)
         self._adj_rest = arr(a.adjacency_rest_lengths.astype(f32), float)
-        every = np.arange(self.n_vertices, dtype=np.int32)
-        bending = self._twist_parent if self.params.bone_twist_share > 0.0 else []
-        rings = rigid_distances(
-            a.kinds,
-            a.indices,
-            a.weights,
-            a.adjacency_offsets,
-            a.adjacency,
-            np.asarray(bending, dtype=np.int64),
-        )
         if skip_rigid and self.params.inertia == 0.0:
+            bending = self._twist_parent if self.params.bone_twist_share > 0.0 else []
+            rings = rigid_distances(
+                a.kinds,
+                a.indices,
+                a.weights,
+                a.adjacency_offsets,
+                a.adjacency,
+                np.asarray(bending, dtype=np.int64),
+            )
             sets = active_sets(rings, self.params.iterations)
+            self._active = [arr(k, wp.int32) for k in sets]
         else:
-            sets = [every] * self.params.iterations
+            sets = [np.arange(self.n_vertices, dtype=np.int32)] * self.params.iterations
+            self._active = [arr(sets[0], wp.int32)] * self.params.iterations if sets else []
         self.skips_rigid = any(len(k) < self.n_vertices for k in sets)
         #: Vertex updates per frame in the relaxation, of iterations x vertices.
         self.relax_updates = int(sum(len(k) for k in sets))
-        self._active = [arr(k, wp.int32) for k in sets]
         v = self.n_vertices
         rest_skin = np.asarray(model.skin_vertices, dtype=np.float64)
         faces = np.asarray(model.skin_faces, dtype=np.int32)

@@ -53,15 +53,15 @@ def seed_distances(labels: np.ndarray, offsets: np.ndarray, neighbours: np.ndarr
     seeds[rows[cross]] = True
     dist = np.full(n, n, dtype=np.int64)
     dist[seeds] = 0
-    frontier = np.flatnonzero(seeds)
+    frontier = seeds
     level = 0
-    while len(frontier):
+    while frontier.any():
         level += 1
-        starts, ends = offsets[frontier], offsets[frontier + 1]
-        reach = np.concatenate([neighbours[s:e] for s, e in zip(starts, ends, strict=True)])
-        reach = np.unique(reach[dist[reach] > level])
+        reach = neighbours[frontier[rows]]  # every edge out of the frontier
+        reach = reach[dist[reach] > level]
         dist[reach] = level
-        frontier = reach
+        frontier = np.zeros(n, dtype=bool)
+        frontier[reach] = True
     return dist
 
 
