@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from scenes.errors import InputError
+from sim.layer_metrics import baseline_muscles, layer_rows, measure_layers
 
 
 @dataclass
@@ -31,6 +32,8 @@ class AnimationResult:
     file_mb: float = 0.0
     sim_params: dict = field(default_factory=dict)
     metrics: dict[str, float] = field(default_factory=dict)
+    #: `sim.layer_metrics` results for "anatomorph", "lbs" and "dqs" on the same frames.
+    layers: dict[str, dict] = field(default_factory=dict)
 
     @property
     def ms_per_frame(self) -> float:
@@ -122,12 +125,12 @@ def check_frame(state, frame: int, model) -> None:
 
 
 def write_state(writer, static, frame: int, state) -> None:
-    """Write one `sim.deformer.DeformState` as USD frame `frame`: skin points, muscles built
-    from the bulged slices, and each segment's bone transform."""
+    """Write one `sim.deformer.DeformState` as USD frame `frame`: skin points, the muscle
+    surfaces (bulged and pressed under the skin), and each segment's bone transform."""
     writer.write_frame(
         frame,
         state.skin_points,
-        muscle_slices=(state.slice_centres, state.slice_axes, *static.muscle_ends(state.sites)),
+        muscle_points=state.muscle_points,
         segment_xforms=static.segment_xforms_from_motion(
             state.segment_rotations, state.segment_translations
         ),
@@ -188,8 +191,11 @@ def animate(
         **(metadata or {}),
     }
     count = b - a
+    rows = layer_rows(count)
+    muscles: list = []
     running = _RunningMetrics(np.asarray(model.skin_vertices, np.float64), model.skin_faces)
     fps = driven.fps
+    layer_skins: list = []
     with UsdAnimationWriter(
         output, fps=fps, static=static, start_frame=a, metadata=info, normals=normals
     ) as writer:
@@ -198,12 +204,17 @@ def animate(
             check_frame(state, a + i, model)
             lap("deform")
             running.add(state.skin_points)
+            if i in rows:
+                layer_skins.append(state.skin_points)
+                muscles.append(state.muscle_points)
             lap("metrics")
             write_state(writer, static, a + i, state)
             lap("write")
             if progress:
                 progress(i + 1, count)
     lap("write")
+    layers = layer_comparison(model, driven, rows, layer_skins, muscles, device)
+    lap("metrics")
     size = Path(output).stat().st_size / 1e6
     return AnimationResult(
         output=str(output),
@@ -215,7 +226,27 @@ def animate(
         file_mb=round(size, 2),
         sim_params=asdict(params),
         metrics=running.result(),
+        layers=layers,
     )
+
+
+def layer_comparison(model, driven, rows, skins, muscles, device: str = "cpu") -> dict:
+    """`sim.layer_metrics` on the clip rows `rows` for ours (skins / muscles of those rows)
+    and for usd-core LBS and DQS (the unpressed muscles against their skin)."""
+    from sim.baselines import UsdSkinner
+
+    out = {}
+    if len(rows) == 0:
+        return out
+    rot, trans = driven.rotations, driven.translations
+    first = driven.first_frame
+    out["anatomorph"] = measure_layers(model, skins, muscles, rot, trans, rows, first, device)
+    plain = baseline_muscles(model, rot, trans, rows, device)
+    for name, method in (("lbs", "linear"), ("dqs", "dual_quaternion")):
+        skinner = UsdSkinner(model.skin_vertices, model.lbs_indices, model.lbs_weights, method)
+        base = [skinner.skin(rot[r], trans[r]) for r in rows]
+        out[name] = measure_layers(model, base, plain, rot, trans, rows, first, device)
+    return out
 
 
 def _version() -> str:

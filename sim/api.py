@@ -45,6 +45,7 @@ __all__ = [
     "DrivenClip",
     "RunResult",
     "SimParams",
+    "clip_layer_metrics",
     "clip_metrics",
     "deform_clip",
     "drive_clip",
@@ -169,8 +170,12 @@ def deform_clip(
     usd: str | os.PathLike | None = None,
     usd_metadata: dict | None = None,
     device: str = "cpu",
+    muscle_rows=None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Deform every frame of `clip` with SimParams `params`.
+
+    With `muscle_rows` (row indices), a fourth value is returned: the muscle surface points
+    (Pm, 3) of those frames, in that order (`sim.layer_metrics`).
 
     Returns:
         skin points (F, V, 3) float32 (m), anchored points before relaxation (F, V, 3) float32,
@@ -188,6 +193,8 @@ def deform_clip(
     points = np.empty((count, n_vertices, 3), dtype=np.float32)
     anchored = np.empty_like(points)
     seconds = np.empty(count)
+    wanted = set() if muscle_rows is None else {int(r) for r in muscle_rows}
+    muscles: dict[int, np.ndarray] = {}
     with contextlib.ExitStack() as stack:
         writer = static = None
         if usd is not None:
@@ -211,8 +218,12 @@ def deform_clip(
             check_frame(state, clip.first_frame + i, model)
             points[i] = state.skin_points
             anchored[i] = state.anchored_points
+            if i in wanted:
+                muscles[i] = state.muscle_points
             if writer is not None:
                 write_state(writer, static, clip.first_frame + i, state)
+    if muscle_rows is not None:
+        return points, anchored, seconds, [muscles[int(r)] for r in muscle_rows]
     return points, anchored, seconds
 
 
@@ -253,6 +264,28 @@ def clip_metrics(model, clip: DrivenClip, points, anchored=None, frame_seconds=N
         anchored=anchored,
         frame_seconds=frame_seconds,
         device=device,
+    )
+
+
+def clip_layer_metrics(model, clip: DrivenClip, points, muscles=None, device="cpu") -> dict:
+    """`sim.layer_metrics` of a run on the frames `layer_rows(clip.n_frames)`: skin points
+    (F, V, 3) of the run, and `muscles` the muscle surface points of those frames (what
+    `deform_clip(..., muscle_rows=...)` returns), or None for a skinning baseline (the
+    unpressed muscles are measured against its skin)."""
+    from sim.layer_metrics import baseline_muscles, layer_rows, measure_layers
+
+    rows = layer_rows(clip.n_frames)
+    if muscles is None:
+        muscles = baseline_muscles(model, clip.rotations, clip.translations, rows, device)
+    return measure_layers(
+        model,
+        points[rows],
+        muscles,
+        clip.rotations,
+        clip.translations,
+        rows,
+        clip.first_frame,
+        device,
     )
 
 
@@ -302,9 +335,12 @@ class Clip:
     ) -> RunResult:
         """Deform every frame with `params` (default SimParams()), optionally writing the USD
         stage `usd`, and score it. Raises `sim.drive.SimulationDiverged` on a NaN skin."""
+        from sim.layer_metrics import layer_rows
+
         params = (params or SimParams()).validate()
+        rows = layer_rows(self.driven.n_frames)
         start = time.perf_counter()
-        points, anchored, secs = deform_clip(
+        points, anchored, secs, muscles = deform_clip(
             self.model,
             self.anchors,
             self.driven,
@@ -315,9 +351,11 @@ class Clip:
                 "frames": f"{self.frames[0]}:{self.frames[1]}",
             },
             device=self.device,
+            muscle_rows=rows,
         )
         seconds = time.perf_counter() - start
         metrics = clip_metrics(self.model, self.driven, points, anchored, secs, self.device)
+        metrics.update(clip_layer_metrics(self.model, self.driven, points, muscles, self.device))
         return RunResult(
             metrics,
             seconds,
@@ -329,11 +367,13 @@ class Clip:
         )
 
     def baseline(self, method: str = "lbs", *, keep_points: bool = True) -> RunResult:
-        """The same motion skinned by usd-core: "lbs" (linear) or "dqs" (dual quaternion)."""
+        """The same motion skinned by usd-core: "lbs" (linear) or "dqs" (dual quaternion);
+        its layer metrics measure the unpressed muscles against that skin."""
         start = time.perf_counter()
         points, secs = skin_clip(self.model, self.driven, method)
         seconds = time.perf_counter() - start
         metrics = clip_metrics(self.model, self.driven, points, None, secs, self.device)
+        metrics.update(clip_layer_metrics(self.model, self.driven, points, None, self.device))
         return RunResult(
             metrics, seconds, secs, points if keep_points else None, method, None, self.frames
         )

@@ -54,6 +54,8 @@ VOLUME_JOINTS = tuple(
     for side in ("Left", "Right")
     for seg in ("Arm", "ForeArm", "Hand", "UpLeg", "Leg", "Foot")
 )
+#: Skin tangent planes each muscle surface point is kept under (`press_planes`).
+PRESS_PLANES = 4
 #: Newton steps of the volume-keeping bulge factor (`sim.deform_kernels.bulge_factors`).
 BULGE_NEWTON_STEPS = 4
 
@@ -94,6 +96,10 @@ class SimParams:
             by a smooth normal offset after the relaxation (`joint_regions`); 0: off.
         volume_radius: radius (m) of the joint regions.
         min_area_scale: smallest slice area scale a stretched muscle may reach, in (0, 1].
+        press_muscles: keep the muscles under the skin (`sim.press_kernels`): each muscle
+            surface point stays at least its clearance below the tangent plane of its skin point.
+        muscle_clearance: that clearance (m, >= 0): a point's depth below the skin at rest,
+            at most this much (a point outside the skin at rest gets this much).
     """
 
     # 1 rather than 0.3: on the CMU walk (frames 1-60) the RMS edge strain falls from 0.147
@@ -113,6 +119,8 @@ class SimParams:
     volume_restore: float = 1.0
     volume_radius: float = 0.12
     min_area_scale: float = 0.1
+    press_muscles: bool = True
+    muscle_clearance: float = 0.003
 
     def validate(self) -> SimParams:
         """Raise InputError naming the first bad field; return self."""
@@ -152,6 +160,11 @@ class SimParams:
         number("volume_restore", 0.0, False, 1.0)
         number("volume_radius", 0.0, True)
         number("min_area_scale", 0.0, True, 1.0)
+        if not isinstance(self.press_muscles, bool):
+            raise InputError(
+                f"sim parameter press_muscles: expected true or false, got {self.press_muscles!r}"
+            )
+        number("muscle_clearance", 0.0, False)
         return self
 
 
@@ -165,6 +178,9 @@ class DeformState:
         slice_centres: (M, S, 3); slice_axes: (M, S, 2, 3) ellipse axis vectors (bulged).
         area_scales: (M, S) slice area / rest area.
         sites: (P, 3) moved action-line sites (the model's, without the virtual wrap sites).
+        muscle_points: (M (S n + 2), 3) every muscle's surface in the stage layout
+            (`exports.usd_static.muscle_points_from_slices`: origin, S rings of n points,
+            insertion), pressed under the skin when `SimParams.press_muscles` is on.
         muscle_lengths: (M,) sampled action-line lengths.
         segment_rotations: (J, 3, 3), segment_translations: (J, 3) the input motion (float64).
     """
@@ -175,6 +191,7 @@ class DeformState:
     slice_axes: np.ndarray
     area_scales: np.ndarray
     sites: np.ndarray
+    muscle_points: np.ndarray
     muscle_lengths: np.ndarray
     segment_rotations: np.ndarray
     segment_translations: np.ndarray
@@ -352,6 +369,49 @@ def joint_regions(
     return region_faces, vertex_regions, (vf_off, vf_faces), denom
 
 
+def press_planes(
+    points: np.ndarray,
+    skin_vertices: np.ndarray,
+    skin_faces: np.ndarray,
+    k: int,
+    clearance: float,
+    candidates: int = 16,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The skin planes that keep each muscle surface point under the skin (`sim.press_kernels`).
+
+    Of the `candidates` skin vertices nearest to point x (P, 3) at rest, the k nearest whose
+    tangent plane has x below it ((x - v) . n_v < 0, n_v the area-weighted vertex normal); a
+    point above all of them (outside the skin at rest) gets its nearest vertex alone. Its
+    clearance is its least depth below those planes, at most `clearance` (m), and `clearance`
+    for a point outside at rest.
+
+    Returns: vertices (P, k) int32 (-1: unused slot), clearance (P,) float64 metres.
+    """
+    from scipy.spatial import cKDTree
+
+    x = np.asarray(points, dtype=np.float64)
+    v = np.asarray(skin_vertices, dtype=np.float64)
+    f = np.asarray(skin_faces, dtype=np.int64)
+    area = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    normals = np.zeros_like(v)
+    for corner in range(3):
+        np.add.at(normals, f[:, corner], area)
+    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-30)
+    near = cKDTree(v).query(x, k=min(candidates, len(v)))[1].reshape(len(x), -1)
+    depth = -np.einsum("pcj,pcj->pc", x[:, None] - v[near], normals[near])  # (P, C)
+    below = depth > 0.0
+    rank = np.cumsum(below, axis=1)
+    keep = below & (rank <= k)
+    out = np.full((len(x), k), -1, dtype=np.int32)
+    rows, cols = np.nonzero(keep)
+    out[rows, rank[rows, cols] - 1] = near[rows, cols]
+    outside = ~below.any(axis=1)
+    out[outside, 0] = near[outside, 0]
+    least = np.where(keep, depth, np.inf).min(axis=1)
+    limit = np.where(outside, clearance, np.minimum(least, clearance))
+    return out, limit
+
+
 def _default_reference(t: np.ndarray) -> np.ndarray:
     """(M, 3) unit vectors normal to unit tangents t (M, 3): the least aligned world axis made
     orthogonal."""
@@ -373,6 +433,7 @@ class Deformer:
         skip_rigid: relax only the vertices each Jacobi iteration can move
             (`sim.relax_active`); the others keep their anchored points, as the full iteration
             would up to float rounding. Off, or with inertia, every vertex is relaxed.
+        n_around: points per muscle ring of `DeformState.muscle_points` (the stage's).
 
     The static arrays are uploaded once. `step` keeps the last two skin results for the
     inertia term; `reset` forgets them.
@@ -385,6 +446,7 @@ class Deformer:
         device: str = "cpu",
         anchors=None,
         skip_rigid: bool = True,
+        n_around: int = 12,
     ):
         import warp as wp
 
@@ -570,6 +632,7 @@ class Deformer:
         self._upload_motion(eye, np.zeros((self.n_joints, 3)))
         self._launch_region_volumes(arr(rest_skin.astype(f32), wp.vec3))
         self._rest_region_volumes = arr(self._region_volumes.numpy(), float)
+        self._setup_press(model, rest_skin, faces, n_around)
         self._anchored = wp.empty(v, dtype=wp.vec3, device=device)
         self._x = [wp.empty(v, dtype=wp.vec3, device=device) for _ in range(2)]
         self._previous = wp.empty(v, dtype=wp.vec3, device=device)
@@ -581,6 +644,76 @@ class Deformer:
             "anchors": t_anchor - t0,
             "upload": time.perf_counter() - t_anchor,
         }
+
+    def _setup_press(self, model, rest_skin, faces, n_around: int) -> None:
+        """Rest-time part of the muscle press: every muscle surface point's skin planes and
+        clearance (`press_planes`)."""
+        import warp as wp
+
+        if not (isinstance(n_around, int) and n_around >= 3):
+            raise InputError(f"n_around: expected an integer >= 3, got {n_around!r}")
+        dev = self.device
+        theta = 2.0 * np.pi * np.arange(n_around) / n_around
+        self._ring_cos = wp.array(np.cos(theta).astype(np.float32), dtype=float, device=dev)
+        self._ring_sin = wp.array(np.sin(theta).astype(np.float32), dtype=float, device=dev)
+        self.n_around = n_around
+        c = np.asarray(model.slice_centres, dtype=np.float64)
+        ax = np.asarray(model.slice_axes, dtype=np.float64)
+        sites = np.asarray(model.sites, dtype=np.float64)
+        offsets = np.asarray(model.site_offsets, dtype=np.int64)
+        rings = (
+            c[:, :, None]
+            + np.cos(theta)[None, None, :, None] * ax[:, :, None, 0]
+            + np.sin(theta)[None, None, :, None] * ax[:, :, None, 1]
+        ).reshape(self.n_muscles, -1, 3)
+        rest = np.concatenate(
+            [sites[offsets[:-1]][:, None], rings, sites[offsets[1:] - 1][:, None]], axis=1
+        ).reshape(-1, 3)
+        vertices, clearance = press_planes(
+            rest, rest_skin, faces, PRESS_PLANES, self.params.muscle_clearance
+        )
+        self._press_vertices = wp.array(vertices.ravel(), dtype=wp.int32, device=dev)
+        self._clearance = wp.array(clearance.astype(np.float32), dtype=float, device=dev)
+        self._muscle_points = wp.empty(len(rest), dtype=wp.vec3, device=dev)
+        self._skin_normals = wp.empty(self.n_vertices, dtype=wp.vec3, device=dev)
+
+    def _launch_muscle_surface(self, skin, record: bool = False):
+        import warp as wp
+
+        from sim.press_kernels import muscle_surface, vertex_normals
+
+        normals = wp.launch(
+            vertex_normals,
+            dim=self.n_vertices,
+            inputs=[skin, self._faces, *self._vert_faces],
+            outputs=[self._skin_normals],
+            device=self.device,
+            record_cmd=record,
+        )
+        surface = wp.launch(
+            muscle_surface,
+            dim=len(self._muscle_points),
+            inputs=[
+                self._slice_c,
+                self._slice_a0,
+                self._slice_a1,
+                self._sites,
+                self._site_offsets,
+                self._ring_cos,
+                self._ring_sin,
+                skin,
+                self._skin_normals,
+                self._press_vertices,
+                self._clearance,
+                self.n_slices,
+                PRESS_PLANES,
+                int(self.params.press_muscles),
+            ],
+            outputs=[self._muscle_points],
+            device=self.device,
+            record_cmd=record,
+        )
+        return [normals, surface]
 
     # -- frame --------------------------------------------------------------------------------
 
@@ -876,6 +1009,7 @@ class Deformer:
             ("anchor", [anchor]),
             ("relax", relax),
             ("volume", volume),
+            ("press", self._launch_muscle_surface(current, record=True)),
         ]
         return stages, current
 
@@ -891,7 +1025,7 @@ class Deformer:
             segment_rotations: (J, 3, 3) R_j, segment_translations: (J, 3) t_j (metres): a rest
                 point p of segment j is at R_j p + t_j in this frame.
             timings: if given, seconds per stage are added to it ("upload", "action_lines",
-                "bulge", "anchor", "relax", "volume", "download"), with a device sync after
+                "bulge", "anchor", "relax", "volume", "press", "download"), with a device sync after
                 each.
 
         Returns:
@@ -939,6 +1073,7 @@ class Deformer:
             slice_axes=axes.reshape(m, s, 2, 3),
             area_scales=self._area.numpy().reshape(m, s).copy(),
             sites=self._sites.numpy()[self._site_rows],
+            muscle_points=self._muscle_points.numpy().copy(),
             muscle_lengths=self._lengths.numpy().copy(),
             segment_rotations=np.array(segment_rotations, dtype=np.float64),
             segment_translations=np.array(segment_translations, dtype=np.float64),

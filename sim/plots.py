@@ -167,7 +167,13 @@ def plot_sweep(
         seen: dict[str, None] = {}
         for row in rows:
             seen.update(dict.fromkeys(row.get("metrics") or {}))
-        metrics = [m for m in seen if m not in SKIPPED_METRICS]
+        numeric = {
+            m
+            for row in rows
+            for m, v in (row.get("metrics") or {}).items()
+            if isinstance(v, int | float)
+        }
+        metrics = [m for m in seen if m not in SKIPPED_METRICS and m in numeric]
     out = Path(output_dir)
     written = []
     for param, values in varied.items():

@@ -72,6 +72,7 @@ from scenes.errors import InputError
 from sim.api import (
     BASELINE_METHODS,
     DrivenClip,
+    clip_layer_metrics,
     clip_metrics,
     deform_clip,
     drive_clip,
@@ -79,6 +80,7 @@ from sim.api import (
     resolve_frames,
     skin_clip,
 )
+from sim.layer_metrics import layer_rows
 
 #: Name and version of the run records and results.json.
 FORMAT_NAME = "anatomorph-sweep"
@@ -422,7 +424,8 @@ def execute_run(spec: RunSpec, loaded: LoadedContext) -> dict:
     try:
         if spec.method == METHOD_OURS:
             params = SimParams(**spec.params).validate()
-            points, anchored, secs = deform_clip(
+            rows = layer_rows(ctx.clip.n_frames)
+            points, anchored, secs, muscles = deform_clip(
                 loaded.model,
                 loaded.anchors,
                 ctx.clip,
@@ -430,12 +433,14 @@ def execute_run(spec: RunSpec, loaded: LoadedContext) -> dict:
                 usd=spec.usd,
                 usd_metadata={**ctx.usd_metadata, "sim_params": spec.params, "run": spec.key},
                 device=ctx.device,
+                muscle_rows=rows,
             )
             out["usd"] = spec.usd
         else:
             points, secs = skin_clip(loaded.model, ctx.clip, spec.method)
-            anchored = None
+            anchored = muscles = None
         metrics = clip_metrics(loaded.model, ctx.clip, points, anchored, secs, ctx.device)
+        metrics.update(clip_layer_metrics(loaded.model, ctx.clip, points, muscles, ctx.device))
         out.update(status=STATUS_OK, error=None, traceback=None, metrics=metrics)
     except Exception as exc:
         out.update(
@@ -885,7 +890,11 @@ def summary_table(rows: Sequence[Mapping], metrics: Sequence[str] | None = None)
             "strain_rms",
             "flipped_fraction",
             "jitter_ratio",
-            "anchor_residual_rms",
+            "muscle_outside_share_max",
+            "muscle_outside_max_m",
+            "bone_outside_excess_max_m",
+            "self_intersections_max",
+            "sharp_fold_share_max",
             "frame_median_ms",
         )
     )
@@ -895,6 +904,9 @@ def summary_table(rows: Sequence[Mapping], metrics: Sequence[str] | None = None)
         cells = [row["label"], row["status"]]
         for m in metrics:
             v = row["metrics"].get(m, math.nan)
+            if isinstance(v, str):
+                cells.append(v)
+                continue
             cells.append("-" if not math.isfinite(v) else f"{v:.4g}")
         lines.append(cells)
     widths = [max(len(line[i]) for line in lines) for i in range(len(head))]

@@ -105,6 +105,8 @@ def run(args: argparse.Namespace) -> int:
         f"deformation: skin volume |V/V0 - 1| mean {m['volume_mean_abs_dev']:.4f}, max "
         f"{m['volume_max_abs_dev']:.4f}; RMS edge strain {m['strain_rms']:.4f}"
     )
+    if result.layers:
+        print(layer_table(result.layers))
     if args.summary_json:
         from scenes.atomic import write_text_atomic
 
@@ -116,6 +118,29 @@ def run(args: argparse.Namespace) -> int:
         "Omniverse: open the file"
     )
     return 0
+
+
+def layer_table(layers: dict) -> str:
+    """The `sim.layer_metrics` results of ours, LBS and DQS as a small text table."""
+    first = next(iter(layers.values()))
+    lines = [
+        f"layers on {first.get('layer_frames', 0)} frames (muscles > 2 mm outside the skin, "
+        "bones outside beyond rest, self-intersecting triangle pairs, sharp-fold edge share):",
+        f"  {'':10s} {'muscles out':>11s} {'deepest':>9s} {'bones':>8s} {'self-int':>8s}"
+        f" {'folds':>7s}  worst places",
+    ]
+    for name, m in layers.items():
+        lines.append(
+            f"  {name:10s} {m['muscle_outside_share_max'] * 100:10.2f}%"
+            f" {m['muscle_outside_max_m'] * 1000:6.1f} mm"
+            f" {m['bone_outside_excess_max_m'] * 1000:5.1f} mm"
+            f" {m['self_intersections_max']:8.0f} {m['sharp_fold_share_max'] * 100:6.2f}%"
+            f"  muscles {m['muscle_outside_worst_group']}"
+            f" (frame {m['muscle_outside_worst_frame']}),"
+            f" bone {m['bone_outside_worst']} (frame {m['bone_outside_worst_frame']}),"
+            f" folds {m.get('sharp_fold_worst_region', '-')}"
+        )
+    return "\n".join(lines)
 
 
 def write_gif(stage: Path, path: Path, first: int, count: int, fps: float, pictures: int = 24):

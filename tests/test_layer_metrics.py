@@ -1,0 +1,129 @@
+"""Layer metrics on analytic cases with known answers, then on the real walk."""
+
+import numpy as np
+import pytest
+import trimesh
+
+from sim.layer_metrics import (
+    FoldReference,
+    interior_edges,
+    layer_rows,
+    outside_depths,
+    self_intersections,
+    sharp_folds,
+)
+
+
+def box_mesh(size: float = 0.2):
+    box = trimesh.creation.box(extents=(size, size, size))
+    return np.asarray(box.vertices), np.asarray(box.faces)
+
+
+def test_sphere_inside_and_partly_outside_a_box():
+    skin, faces = box_mesh(0.2)  # faces at +-0.1
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=0.05)
+    inside = np.asarray(sphere.vertices)
+    assert np.all(outside_depths(skin, faces, inside) == 0.0)
+    shifted = inside + [0.08, 0.0, 0.0]  # pokes 0.03 m out of the x = 0.1 face
+    depth = outside_depths(skin, faces, shifted)
+    expected = np.maximum(shifted[:, 0] - 0.1, 0.0)
+    clear = np.abs(shifted[:, 0] - 0.1) > 1e-4
+    assert np.allclose(depth[clear], expected[clear], atol=1e-5)
+    assert depth.max() == pytest.approx(0.03, abs=1e-5)
+
+
+def test_a_point_inside_two_overlapping_sheets_is_inside():
+    a = trimesh.creation.icosphere(subdivisions=3, radius=0.1)
+    b = a.copy()
+    b.apply_translation([0.12, 0.0, 0.0])
+    both = trimesh.util.concatenate([a, b])
+    points = np.array([[0.06, 0.0, 0.0], [0.0, 0.0, 0.0], [0.5, 0.0, 0.0]])
+    depth = outside_depths(both.vertices, both.faces, points)
+    assert depth[0] == 0.0 and depth[1] == 0.0  # covered twice, and once
+    assert depth[2] == pytest.approx(0.5 - 0.22, abs=2e-3)
+
+
+def test_self_intersections_of_overlapping_and_separate_closed_meshes():
+    a = trimesh.creation.icosphere(subdivisions=2, radius=0.1)
+    assert self_intersections(a.vertices, a.faces) == 0
+    far = a.copy()
+    far.apply_translation([0.25, 0.0, 0.0])
+    apart = trimesh.util.concatenate([a, far])
+    assert self_intersections(apart.vertices, apart.faces) == 0
+    near = a.copy()
+    near.apply_translation([0.15, 0.0, 0.0])
+    overlap = trimesh.util.concatenate([a, near])
+    count = self_intersections(overlap.vertices, overlap.faces)
+    # the intersection is a circle of radius sqrt(0.1^2 - 0.075^2) = 6.6 cm: many pairs
+    assert count > 20
+    ring = np.abs(overlap.triangles_center[:, 0] - 0.075) < 0.03
+    assert count <= ring.sum() ** 2
+
+
+def strip(n: int = 20, width: float = 0.05, length: float = 0.2):
+    """A flat strip of n x 1 quads along x (2 triangles each), in the plane z = 0."""
+    xs = np.linspace(0.0, length, n + 1)
+    verts = np.array([[x, y, 0.0] for x in xs for y in (0.0, width)])
+    faces = []
+    for i in range(n):
+        a, b, c, d = 2 * i, 2 * i + 1, 2 * i + 2, 2 * i + 3
+        faces += [[a, c, b], [b, c, d]]
+    return verts, np.array(faces)
+
+
+def bend(verts: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """The strip bent about the y axis: the segment after column i turns by angles[i]."""
+    out = verts.copy()
+    cols = len(verts) // 2
+    heading, x, z = 0.0, 0.0, 0.0
+    step = verts[2, 0] - verts[0, 0]
+    for i in range(cols):
+        out[2 * i, [0, 2]] = out[2 * i + 1, [0, 2]] = (x, z)
+        heading += angles[i] if i < len(angles) else 0.0
+        x, z = x + step * np.cos(heading), z + step * np.sin(heading)
+    return out
+
+
+def test_sharp_fold_counts_a_crease_and_not_a_smooth_bend():
+    verts, faces = strip()
+    ref = FoldReference.from_rest(verts, faces)
+    edges, _ = interior_edges(faces)
+    assert len(edges) == 3 * 20 - 1 - 20  # 59 interior edges, 20 rungs + 19 + 20 diagonals
+    cols = len(verts) // 2
+    sharp = np.zeros(cols)
+    sharp[10] = np.radians(90.0)
+    share, folded = sharp_folds(bend(verts, sharp), faces, ref)
+    rung = 0.05  # the crease is the rung at column 10, 5 cm long
+    assert share == pytest.approx(rung / ref.rest_lengths.sum(), rel=1e-6)
+    assert folded.sum() == 1
+    smooth = np.zeros(cols)
+    smooth[5:15] = np.radians(9.0)  # the same 90 degrees over 10 rungs
+    share, folded = sharp_folds(bend(verts, smooth), faces, ref)
+    assert share == 0.0 and not folded.any()
+
+
+def test_layer_rows():
+    assert list(layer_rows(5, 12)) == [0, 1, 2, 3, 4]
+    rows = layer_rows(316, 12)
+    assert len(rows) == 12 and rows[0] == 0 and rows[-1] == 315
+    assert len(layer_rows(0)) == 0
+
+
+def test_walk_layers_ours_against_lbs(john_walk_run):
+    """On the real walk: the pressed muscles stay inside the anatomorph skin far better than
+    the same (unpressed) muscles inside the LBS skin."""
+    ours, lbs = john_walk_run
+    assert ours["layer_frames"] == lbs["layer_frames"] > 0
+    assert ours["muscle_outside_share_max"] < 0.25 * lbs["muscle_outside_share_max"]
+    assert ours["muscle_outside_share_max"] < 0.005
+    assert isinstance(ours["bone_outside_worst"], str)
+
+
+@pytest.fixture(scope="module")
+def john_walk_run():
+    from scenes.mocap import WALK
+    from sim.api import load_fit, prepare_clip
+
+    model = load_fit("john", cache_dir="out/test-cache")
+    clip = prepare_clip(model, WALK, frames="1:41")
+    return clip.run(keep_points=False).metrics, clip.baseline("lbs", keep_points=False).metrics
