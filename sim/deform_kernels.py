@@ -569,6 +569,73 @@ def anchor_skin(
 
 
 @wp.kernel
+def skinning_offsets(
+    active: wp.array[wp.int32],
+    anchored: wp.array[wp.vec3],
+    rest: wp.array[wp.vec3],
+    lbs_indices: wp.array[wp.int32],
+    lbs_weights: wp.array[float],
+    seg_rot: wp.array[wp.mat33],
+    seg_trans: wp.array[wp.vec3],
+    n_influences: int,
+    skinned: wp.array[wp.vec3],
+    offsets: wp.array[wp.vec3],
+):
+    """Per vertex v of `active`: its linear-blend-skinned point L = sum_k w_k (R_k p + t_k)
+    (slots v*K .. v*K+K-1 of the skin's own weights) and the anchored point's offset from it,
+    anchored[v] - L."""
+    v = active[wp.tid()]
+    p = rest[v]
+    acc = wp.vec3(0.0, 0.0, 0.0)
+    slot = v * n_influences
+    while slot < (v + 1) * n_influences:
+        w = lbs_weights[slot]
+        if w > 0.0:
+            j = lbs_indices[slot]
+            acc += w * (seg_rot[j] * p + seg_trans[j])
+        slot += 1
+    skinned[v] = acc
+    offsets[v] = anchored[v] - acc
+
+
+@wp.kernel
+def smooth_offsets(
+    active: wp.array[wp.int32],
+    offsets_in: wp.array[wp.vec3],
+    adjacency_offsets: wp.array[wp.int32],
+    neighbours: wp.array[wp.int32],
+    rate: float,
+    offsets_out: wp.array[wp.vec3],
+):
+    """One Jacobi step of Laplacian smoothing of the offsets over the vertices `active`:
+    o_v <- (1 - rate) o_v + rate * mean of o_u over the neighbours u."""
+    v = active[wp.tid()]
+    start = adjacency_offsets[v]
+    end = adjacency_offsets[v + 1]
+    acc = wp.vec3(0.0, 0.0, 0.0)
+    e = start
+    while e < end:
+        acc += offsets_in[neighbours[e]]
+        e += 1
+    mean = offsets_in[v]
+    if end > start:
+        mean = acc / float(end - start)
+    offsets_out[v] = (1.0 - rate) * offsets_in[v] + rate * mean
+
+
+@wp.kernel
+def compose_targets(
+    active: wp.array[wp.int32],
+    skinned: wp.array[wp.vec3],
+    offsets: wp.array[wp.vec3],
+    targets: wp.array[wp.vec3],
+):
+    """targets[v] = skinned[v] + offsets[v] for the vertices `active` (the others keep theirs)."""
+    v = active[wp.tid()]
+    targets[v] = skinned[v] + offsets[v]
+
+
+@wp.kernel
 def relax_springs(
     active: wp.array[wp.int32],
     x: wp.array[wp.vec3],
@@ -585,15 +652,18 @@ def relax_springs(
     """One Jacobi iteration over the vertices `active` (the others keep their value in `out`):
     each moves to the weighted mean of its anchor target (weight anchor_stiffness), its
     inertial prediction (weight inertia) and, for every edge to a neighbour u, the point at the
-    edge's rest length from u along the current edge (weight edge_stiffness). A fixed point of
-    the rest pose stays put."""
+    edge's rest length from u along the current edge when the edge is longer than that, else
+    the vertex's own place (weight edge_stiffness). The springs pull but never push: skin
+    resists stretching, not compression, and springs that push buckle a compressed skin (the
+    inside of a bend) into sharp folds (walk, sharp-fold edge share 0.93 % with pushing, 0.47 %
+    without; LBS 0.41 %). A fixed point of the rest pose stays put."""
     v = active[wp.tid()]
     xv = x[v]
     start = offsets[v]
     end = offsets[v + 1]
-    # Edge targets u + s d (s = rest / |d|; 1 for a degenerate edge: the target is v itself),
-    # summed with the stiffness applied once. A while loop compiles to a tighter CPU loop than
-    # range() (no step-sign logic): about 15 % of this kernel.
+    # Edge targets u + s d (s = rest / |d| for a stretched edge, else 1: the target is v
+    # itself), summed with the stiffness applied once. A while loop compiles to a tighter CPU
+    # loop than range() (no step-sign logic): about 15 % of this kernel.
     edge_sum = wp.vec3(0.0, 0.0, 0.0)
     e = start
     while e < end:
@@ -601,7 +671,7 @@ def relax_springs(
         d = xv - xu
         dd = wp.dot(d, d)
         s = float(1.0)
-        if dd > EPS_LEN * EPS_LEN:
+        if dd > rest_lengths[e] * rest_lengths[e]:
             s = rest_lengths[e] / wp.sqrt(dd)
         edge_sum += xu + s * d
         e += 1

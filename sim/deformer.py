@@ -54,6 +54,8 @@ VOLUME_JOINTS = tuple(
     for side in ("Left", "Right")
     for seg in ("Arm", "ForeArm", "Hand", "UpLeg", "Leg", "Foot")
 )
+#: Weight of the neighbours' mean in each offset smoothing step (`SimParams.offset_smoothing`).
+OFFSET_SMOOTHING_RATE = 0.5
 #: Skin tangent planes each muscle surface point is kept under (`press_planes`).
 PRESS_PLANES = 4
 #: Newton steps of the volume-keeping bulge factor (`sim.deform_kernels.bulge_factors`).
@@ -96,6 +98,10 @@ class SimParams:
             by a smooth normal offset after the relaxation (`joint_regions`); 0: off.
         volume_radius: radius (m) of the joint regions.
         min_area_scale: smallest slice area scale a stretched muscle may reach, in (0, 1].
+        offset_smoothing: Jacobi steps (>= 0) of Laplacian smoothing of the anchored skin's
+            offsets from the skin's own linear blend skinning before the relaxation: the
+            anatomy's bulges and joint shapes are smooth, the crinkles where neighbouring
+            vertices follow different muscle parts are not (0: the anchored skin as it is).
         press_muscles: keep the muscles under the skin (`sim.press_kernels`): each muscle
             surface point stays at least its clearance below the tangent plane of its skin point.
         muscle_clearance: that clearance (m, >= 0): a point's depth below the skin at rest,
@@ -119,6 +125,7 @@ class SimParams:
     volume_restore: float = 1.0
     volume_radius: float = 0.12
     min_area_scale: float = 0.1
+    offset_smoothing: int = 4
     press_muscles: bool = True
     muscle_clearance: float = 0.003
 
@@ -160,6 +167,11 @@ class SimParams:
         number("volume_restore", 0.0, False, 1.0)
         number("volume_radius", 0.0, True)
         number("min_area_scale", 0.0, True, 1.0)
+        if not (isinstance(self.offset_smoothing, int) and 0 <= self.offset_smoothing <= 1000):
+            raise InputError(
+                "sim parameter offset_smoothing: expected an integer in 0..1000, "
+                f"got {self.offset_smoothing!r}"
+            )
         if not isinstance(self.press_muscles, bool):
             raise InputError(
                 f"sim parameter press_muscles: expected true or false, got {self.press_muscles!r}"
@@ -451,7 +463,7 @@ class Deformer:
         import warp as wp
 
         from fitting.anchoring import box_scales, compute_anchors
-        from sim.relax_active import active_sets, rigid_distances
+        from sim.relax_active import active_sets, rigid_labels, seed_distances, skinning_labels
 
         self.params = (params or SimParams()).validate()
         self.device = device
@@ -590,21 +602,31 @@ class Deformer:
         self._adj_off = arr(a.adjacency_offsets.astype(np.int32), wp.int32)
         self._adj = arr(a.adjacency.astype(np.int32), wp.int32)
         self._adj_rest = arr(a.adjacency_rest_lengths.astype(f32), float)
+        smoothing = self.params.offset_smoothing
         if skip_rigid and self.params.inertia == 0.0:
             bending = self._twist_parent if self.params.bone_twist_share > 0.0 else []
-            rings = rigid_distances(
-                a.kinds,
-                a.indices,
-                a.weights,
-                a.adjacency_offsets,
-                a.adjacency,
-                np.asarray(bending, dtype=np.int64),
+            labels = rigid_labels(a.kinds, a.indices, a.weights, np.asarray(bending, np.int64))
+            if smoothing > 0:  # a target is rigid only where the skinning is rigid too
+                labels[labels != skinning_labels(model.lbs_indices, model.lbs_weights)] = -1
+            rings = seed_distances(
+                labels, a.adjacency_offsets.astype(np.int64), a.adjacency.astype(np.int64)
             )
-            sets = active_sets(rings, self.params.iterations)
+            # Smoothing spreads the seeds' offsets `smoothing` rings; the relaxation starts there.
+            sets = active_sets(np.maximum(rings - smoothing, 0), self.params.iterations)
+            smooth_set = np.flatnonzero(rings <= smoothing).astype(np.int32)
             self._active = [arr(k, wp.int32) for k in sets]
         else:
             sets = [np.arange(self.n_vertices, dtype=np.int32)] * self.params.iterations
             self._active = [arr(sets[0], wp.int32)] * self.params.iterations if sets else []
+            smooth_set = np.arange(self.n_vertices, dtype=np.int32)
+        self._smooth_set = arr(smooth_set, wp.int32)
+        self._lbs_indices = arr(np.asarray(model.lbs_indices).ravel().astype(np.int32), wp.int32)
+        self._lbs_weights = arr(np.asarray(model.lbs_weights).ravel().astype(f32), float)
+        self._lbs_count = int(np.asarray(model.lbs_indices).shape[1])
+        self._rest_skin = arr(np.asarray(model.skin_vertices).astype(f32), wp.vec3)
+        self._skinned = wp.zeros(self.n_vertices, dtype=wp.vec3, device=device)
+        self._offsets = [wp.zeros(self.n_vertices, dtype=wp.vec3, device=device) for _ in "ab"]
+        self._target = wp.zeros(self.n_vertices, dtype=wp.vec3, device=device)
         self.skips_rigid = any(len(k) < self.n_vertices for k in sets)
         #: Vertex updates per frame in the relaxation, of iterations x vertices.
         self.relax_updates = int(sum(len(k) for k in sets))
@@ -805,6 +827,63 @@ class Deformer:
             record_cmd=record,
         )
 
+    def _launch_smoothing(self, steps: int) -> list:
+        """Recorded launches of the offset smoothing (`SimParams.offset_smoothing`): offsets of
+        the anchored skin from its linear blend skinning, `steps` Jacobi smoothing steps, and
+        the targets skinned + smoothed offsets, all over the vertices it can change."""
+        import warp as wp
+
+        from sim.deform_kernels import compose_targets, skinning_offsets, smooth_offsets
+
+        dev, n = self.device, len(self._smooth_set)
+        launches = [
+            wp.launch(
+                skinning_offsets,
+                dim=n,
+                inputs=[
+                    self._smooth_set,
+                    self._anchored,
+                    self._rest_skin,
+                    self._lbs_indices,
+                    self._lbs_weights,
+                    self._rot,
+                    self._trans,
+                    self._lbs_count,
+                ],
+                outputs=[self._skinned, self._offsets[0]],
+                device=dev,
+                record_cmd=True,
+            )
+        ]
+        for k in range(steps):
+            launches.append(
+                wp.launch(
+                    smooth_offsets,
+                    dim=n,
+                    inputs=[
+                        self._smooth_set,
+                        self._offsets[k % 2],
+                        self._adj_off,
+                        self._adj,
+                        OFFSET_SMOOTHING_RATE,
+                    ],
+                    outputs=[self._offsets[(k + 1) % 2]],
+                    device=dev,
+                    record_cmd=True,
+                )
+            )
+        launches.append(
+            wp.launch(
+                compose_targets,
+                dim=n,
+                inputs=[self._smooth_set, self._skinned, self._offsets[steps % 2]],
+                outputs=[self._target],
+                device=dev,
+                record_cmd=True,
+            )
+        )
+        return launches
+
     def _launch_bulge_factors(self, gain: float, record: bool = False):
         import warp as wp
 
@@ -940,6 +1019,11 @@ class Deformer:
             device=dev,
             record_cmd=True,
         )
+        smooth = []
+        target = self._anchored
+        if p.offset_smoothing > 0:
+            target = self._target
+            smooth = self._launch_smoothing(p.offset_smoothing)
         relax = []
         use_inertia = p.inertia > 0.0
         if use_inertia:
@@ -953,8 +1037,8 @@ class Deformer:
                     record_cmd=True,
                 )
             )
-        predicted = self._predicted if use_inertia else self._anchored
-        current = self._anchored
+        predicted = self._predicted if use_inertia else target
+        current = target
         for it in range(p.iterations):
             out = self._x[it % 2]
             relax.append(
@@ -964,7 +1048,7 @@ class Deformer:
                     inputs=[
                         self._active[it],
                         current,
-                        self._anchored,
+                        target,
                         predicted,
                         self._adj_off,
                         self._adj,
@@ -982,7 +1066,7 @@ class Deformer:
         volume = []
         if p.volume_restore > 0.0:
             volume = self._launch_region_volumes(current, record=True)
-            out = self._x[p.iterations % 2] if current is not self._anchored else self._x[0]
+            out = self._x[p.iterations % 2] if current is not target else self._x[0]
             volume.append(
                 wp.launch(
                     restore_volume,
@@ -1007,6 +1091,7 @@ class Deformer:
             ("action_lines", [self._launch_action_lines(p.twist_share, record=True)]),
             ("bulge", bulge),
             ("anchor", [anchor]),
+            ("smooth", smooth),
             ("relax", relax),
             ("volume", volume),
             ("press", self._launch_muscle_surface(current, record=True)),
@@ -1036,6 +1121,7 @@ class Deformer:
         if self._frame is None:
             self._frame = self._record_frame()
         stages, current = self._frame
+        target = self._target if self.params.offset_smoothing > 0 else self._anchored
         p = self.params
         dev = self.device
         clock = [time.perf_counter()]
@@ -1051,12 +1137,14 @@ class Deformer:
         mark("upload")
         use_inertia = p.inertia > 0.0
         for name, launches in stages:
+            if name == "smooth" and launches:  # vertices the smoothing skips keep their anchors
+                wp.copy(self._target, self._anchored)
             if name == "relax" and use_inertia and not self._has_history:
-                wp.copy(self._previous, self._anchored)
-                wp.copy(self._before, self._anchored)
+                wp.copy(self._previous, target)
+                wp.copy(self._before, target)
             if name == "relax" and self.skips_rigid:  # vertices an iteration skips stay anchored
                 for buffer in self._x[: min(p.iterations, 2)]:
-                    wp.copy(buffer, self._anchored)
+                    wp.copy(buffer, target)
             for cmd in launches:
                 cmd.launch()
             mark(name)

@@ -43,6 +43,17 @@ def rigid_labels(
     return labels
 
 
+def skinning_labels(lbs_indices: np.ndarray, lbs_weights: np.ndarray) -> np.ndarray:
+    """(V,) int64: the one segment a vertex's skinning weights (V, K) put all their weight on
+    (weights below 1e-6 ignored), or -1 where several share it."""
+    used = np.asarray(lbs_weights) > 1e-6
+    seg = np.asarray(lbs_indices).astype(np.int64)
+    big = np.iinfo(np.int64).max
+    lo = np.where(used, seg, big).min(axis=1)
+    hi = np.where(used, seg, -1).max(axis=1)
+    return np.where(lo == hi, lo, -1)
+
+
 def seed_distances(labels: np.ndarray, offsets: np.ndarray, neighbours: np.ndarray) -> np.ndarray:
     """(V,) int64 edge distance of each vertex to the nearest seed (0 for a seed; V for a
     vertex no seed reaches), by breadth-first search over the CSR adjacency."""

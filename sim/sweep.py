@@ -529,7 +529,7 @@ def write_record(path: Path, record: Mapping) -> None:
 
 def read_record(path: Path, key: str) -> dict | None:
     """A finished record from OUT/runs/KEY.json, or None (missing, unreadable, another key or
-    format). Nulls in the metrics come back as NaN."""
+    format). Nulls in the metrics come back as NaN; names (a worst place) stay text."""
     try:
         record = json.loads(path.read_text())
     except (OSError, ValueError):
@@ -543,7 +543,8 @@ def read_record(path: Path, key: str) -> dict | None:
     ):
         return None
     record["metrics"] = {
-        k: math.nan if v is None else float(v) for k, v in (record.get("metrics") or {}).items()
+        k: v if isinstance(v, str) else math.nan if v is None else float(v)
+        for k, v in (record.get("metrics") or {}).items()
     }
     return record
 

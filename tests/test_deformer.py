@@ -385,7 +385,7 @@ def test_skipping_rigid_vertices_changes_only_rounding(model, anchors, walk):
         every = Deformer(model, params, anchors=anchors, skip_rigid=False)
         assert skip.skips_rigid and not every.skips_rigid
         assert every.relax_updates == params.iterations * every.n_vertices
-        assert skip.relax_updates < 0.8 * every.relax_updates
+        assert skip.relax_updates < 0.9 * every.relax_updates
         never = np.setdiff1d(np.arange(skip.n_vertices), skip._active[-1].numpy())
         assert len(never) > 1000  # the head, and the far side of hands and feet
         for r, t in zip(rots, trans, strict=True):
