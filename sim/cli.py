@@ -152,6 +152,43 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_command("animate"))
 
     p = sub.add_parser(
+        "rom",
+        help="range of motion: every major joint at its extremes, metrics and close-ups",
+        description=(
+            "Pose a fitted body through the extremes of each major joint, one at a time and "
+            "in a few combinations (hip flexion to 110 and abduction to 45 degrees, knee to "
+            "140, ankle both ways, shoulder abduction and flexion to 170, elbow to 145, forearm "
+            "twist, wrist flexion and extension, trunk flexion, side bend and twist, neck; sit, "
+            "squat, lunge, arms overhead). Writes the stage (each pose ramps up from rest and "
+            "back), prints per pose for ours, usd-core LBS and DQS: muscle surface points more "
+            "than 2 mm outside the skin and the deepest, bones outside beyond rest, "
+            "self-intersecting skin triangle pairs, sharp-fold edge share and RMS edge strain, "
+            "and writes an opaque-skin close-up of each pose, ours beside LBS."
+        ),
+    )
+    p.add_argument("model", metavar="FIT_OR_BODY", help="a .fit.npz file or a built-in body name")
+    p.add_argument("-o", "--output", required=True, help="USD stage to write (.usdc or .usda)")
+    p.add_argument(
+        "--poses",
+        help='comma-separated pose names (default: all; `python -c "from sim.rom import '
+        'pose_names; print(pose_names())"` lists them)',
+    )
+    p.add_argument(
+        "--pictures",
+        metavar="DIR",
+        help="folder for the close-ups (default: next to the stage, STAGE_closeups/)",
+    )
+    p.add_argument("--no-pictures", action="store_true", help="write no close-ups")
+    p.add_argument(
+        "--ramp", type=int, default=8, help="frames from rest to each extreme (default 8)"
+    )
+    p.add_argument(
+        "--set", action="append", metavar="NAME=VALUE", help="simulation parameter (as animate)"
+    )
+    p.add_argument("--summary-json", help="also write the per-pose metrics as JSON here")
+    p.set_defaults(func=_command("rom"))
+
+    p = sub.add_parser(
         "preview",
         help="render frames of a stage written by anatomorph to a contact sheet or GIF",
         description=(

@@ -92,3 +92,37 @@ def muscle_surface(
                     x = x - e * normal
             q += 1
     points[i] = x
+
+
+@wp.kernel
+def bone_clearance(
+    active: wp.array[wp.int32],
+    bone_points: wp.array[wp.vec3],
+    bone_normals: wp.array[wp.vec3],
+    bone_point_segments: wp.array[wp.int32],
+    seg_rot: wp.array[wp.mat33],
+    seg_trans: wp.array[wp.vec3],
+    vertex_points: wp.array[wp.int32],
+    clearance: wp.array[float],
+    n_planes: int,
+    skin: wp.array[wp.vec3],
+):
+    """In place, per skin vertex v of `active`: v is taken outside the tangent planes of its bone
+    points (slots v K .. v K + K - 1 of vertex_points, K = n_planes, -1: unused) by at least the
+    slot's clearance: with the bone point b and its normal n moved by their segment,
+    v += e n whenever e = clearance - (v - b) . n > 0. Each thread reads and writes its own
+    vertex only."""
+    v = active[wp.tid()]
+    x = skin[v]
+    q = v * n_planes
+    while q < (v + 1) * n_planes:
+        b = vertex_points[q]
+        if b >= 0:
+            s = bone_point_segments[b]
+            point = seg_rot[s] * bone_points[b] + seg_trans[s]
+            normal = seg_rot[s] * bone_normals[b]
+            e = clearance[q] - wp.dot(x - point, normal)
+            if e > 0.0:
+                x = x + e * normal
+        q += 1
+    skin[v] = x
