@@ -3,8 +3,13 @@
 
 - fit.png: john's fitted model, front/side/back (skin translucent, muscles and bones);
 - walk.png: contact sheet of the CMU walk played on john (the demo's stage);
+- walk_opaque.png: the same walk from the front with the skin opaque (muscles or bones that
+  came through the skin would show);
 - elbow.png: the skin at 120 deg of elbow flexion (between the bones), linear blend skinning
-  with MakeHuman's weights (usd-core) beside anatomorph, opaque skin, same camera;
+  with MakeHuman's weights (usd-core) beside anatomorph, opaque skin over the muscles and
+  bones, same camera;
+- rom_hip.png, rom_knee.png, rom_shoulder.png: `anatomorph rom` close-ups (hip flexion 110,
+  knee flexion 140, shoulder abduction 170), ours beside LBS, opaque skin;
 - sweep.png: copied from a sweep's plots when `--sweep DIR` is given.
 """
 
@@ -22,23 +27,25 @@ OUT = Path(__file__).parent / "readme"
 def elbow_comparison(model, path: Path) -> Path:
     """LBS and anatomorph side by side at 120 deg elbow flexion (between the bones)."""
     from exports.contact_sheet import contact_sheet, write_png
-    from exports.render import SceneMesh, frame_camera, prepare_scene, render
+    from exports.render import frame_camera, prepare_scene, render
     from sim.baselines import flexion_axis, lbs_points, pose_joint_rotation, rest_flexion
-    from sim.deformer import Deformer
+    from sim.deformer import Deformer, SimParams
+    from sim.rom import closeup_meshes
 
     skeleton = model.skeleton
     joint = "LeftForeArm"
     angle = np.radians(120.0) - rest_flexion(skeleton, joint)
     rot, trans = pose_joint_rotation(skeleton, joint, flexion_axis(skeleton, joint), angle)
-    ours = Deformer(model).step(rot, trans).skin_points
+    state = Deformer(model).step(rot, trans)
+    plain = Deformer(model, SimParams(press_muscles=False)).step(rot, trans).muscle_points
     lbs = lbs_points(model, rot, trans)
     elbow = skeleton.heads[skeleton.index(joint)]
     box = np.array([elbow - 0.13, elbow + 0.13])
     images = []
-    for points in (lbs, ours):
-        skin = SceneMesh(np.asarray(points), model.skin_faces, (0.85, 0.72, 0.62), 1.0, "skin")
+    for points, muscles in ((lbs, plain), (state.skin_points, state.muscle_points)):
+        meshes = closeup_meshes(model, points, muscles, rot, trans, 12)
         camera = frame_camera(box, "left", 480, 480, elevation_deg=0.0)
-        images.append(render(prepare_scene([skin]), camera).image)
+        images.append(render(prepare_scene(meshes), camera).image)
     sheet = contact_sheet(
         images,
         ["linear blend skinning (usd-core, MakeHuman weights)", "anatomorph"],
@@ -73,7 +80,19 @@ def main(argv: list[str] | None = None) -> int:
     images = render_stage_frames(stage, frames, "side", 480, 360)
     labels = [f"frame {f}  ({(f - first) / result.fps:.2f} s)" for f in frames]
     write_png(out / "walk.png", contact_sheet(images, labels, 3, title="john, CMU walk"))
+    images = render_stage_frames(stage, frames, "front", 480, 360, skin_opacity=1.0)
+    title = "john, CMU walk, opaque skin"
+    write_png(out / "walk_opaque.png", contact_sheet(images, labels, 3, title=title))
     elbow_comparison(model, out / "elbow.png")
+    from sim.rom import run_rom, select_poses
+
+    closeups = {"hip_flexion_110": "hip", "knee_flexion_140": "knee"}
+    closeups["shoulder_abduction_170"] = "shoulder"
+    rom = run_rom(
+        model, work / "rom.usdc", poses=select_poses(",".join(closeups)), pictures=work / "rom"
+    )
+    for path in rom.pictures:
+        shutil.copyfile(path, out / f"rom_{closeups[Path(path).stem]}.png")
     if args.sweep:
         plots = sorted(Path(args.sweep, "plots").glob("strain_rms-vs-edge_stiffness.png"))
         if plots:
