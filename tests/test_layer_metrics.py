@@ -127,3 +127,21 @@ def john_walk_run():
     model = load_fit("john", cache_dir="out/test-cache")
     clip = prepare_clip(model, WALK, frames="1:41")
     return clip.run(keep_points=False).metrics, clip.baseline("lbs", keep_points=False).metrics
+
+
+def test_pressing_keeps_the_muscles_under_the_skin_of_a_bent_knee():
+    """Knee at 140 degrees: the pressed muscles stay inside the anatomorph skin; without the
+    press the same skin lets more of them through."""
+    from sim.api import load_fit
+    from sim.deformer import Deformer, SimParams
+    from sim.rom import pose_motion, select_poses
+
+    model = load_fit("john", cache_dir="out/test-cache")
+    rot, trans = pose_motion(model.skeleton, select_poses("knee_flexion_140")[0])
+    pressed = Deformer(model).step(rot, trans)
+    loose = Deformer(model, SimParams(press_muscles=False)).step(rot, trans)
+    assert np.array_equal(pressed.skin_points, loose.skin_points)  # the press moves muscles only
+    depth_in = outside_depths(pressed.skin_points, model.skin_faces, pressed.muscle_points)
+    depth_out = outside_depths(pressed.skin_points, model.skin_faces, loose.muscle_points)
+    assert (depth_in > 0.002).mean() < 0.5 * (depth_out > 0.002).mean()
+    assert (depth_in > 0.002).mean() < 0.002
