@@ -31,6 +31,7 @@ class AnimationResult:
     file_mb: float = 0.0
     sim_params: dict = field(default_factory=dict)
     metrics: dict[str, float] = field(default_factory=dict)
+    floor: dict = field(default_factory=dict)
 
     @property
     def ms_per_frame(self) -> float:
@@ -156,6 +157,7 @@ def animate(
     from scenes.bvh import read_bvh
     from sim.api import drive_clip, resolve_frames
     from sim.deformer import Deformer, SimParams
+    from sim.grounding import FloorStats
     from sim.retarget import retarget
 
     if mode not in ("kinematic", "tracked"):
@@ -190,6 +192,7 @@ def animate(
     count = b - a
     running = _RunningMetrics(np.asarray(model.skin_vertices, np.float64), model.skin_faces)
     fps = driven.fps
+    floor = FloorStats(fps)
     with UsdAnimationWriter(
         output, fps=fps, static=static, start_frame=a, metadata=info, normals=normals
     ) as writer:
@@ -198,6 +201,7 @@ def animate(
             check_frame(state, a + i, model)
             lap("deform")
             running.add(state.skin_points)
+            floor.add(state.skin_points)
             lap("metrics")
             write_state(writer, static, a + i, state)
             lap("write")
@@ -215,6 +219,7 @@ def animate(
         file_mb=round(size, 2),
         sim_params=asdict(params),
         metrics=running.result(),
+        floor={**driven.grounding, **floor.result()},
     )
 
 

@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -114,6 +114,7 @@ class DrivenClip:
             a rest point p of segment j is at R p + t.
         rest_rotations: (J, 3, 3) the segments' rest body frames (for USD bone transforms).
         first_frame: clip frame of row 0.  fps: frames per second.  mode: the drive mode.
+        grounding: what `sim.grounding.ground_motion` did (JSON-ready; empty when not grounded).
     """
 
     rotations: np.ndarray
@@ -122,19 +123,29 @@ class DrivenClip:
     first_frame: int
     fps: float
     mode: str
+    grounding: dict = field(default_factory=dict)
 
     @property
     def n_frames(self) -> int:
         return len(self.rotations)
 
 
-def drive_clip(model, moved, mode: str = "kinematic", first_frame: int = 0) -> DrivenClip:
+def drive_clip(
+    model, moved, mode: str = "kinematic", first_frame: int = 0, ground: bool = True
+) -> DrivenClip:
     """Drive the retargeted clip slice `moved` on `model` (`sim.drive.drive`) and return the
-    segment motions (`sim.animate.segment_motion`)."""
+    segment motions (`sim.animate.segment_motion`). With `ground`, the clip is first put on the
+    floor (`sim.grounding.ground_motion`: a vertical shift per frame)."""
     from sim.animate import segment_motion
     from sim.articulated import articulated_from_fitted
     from sim.drive import drive
+    from sim.grounding import ground_motion
 
+    grounding = {}
+    if ground:
+        moved, grounding = ground_motion(
+            moved, model.skin_vertices, model.lbs_indices, model.lbs_weights
+        )
     art = articulated_from_fitted(model)
     transforms = drive(art, moved, mode=mode)
     rot, trans = segment_motion(transforms, art.rest_rotations, model.joint_heads)
@@ -148,6 +159,7 @@ def drive_clip(model, moved, mode: str = "kinematic", first_frame: int = 0) -> D
         first_frame=int(first_frame),
         fps=fps,
         mode=mode,
+        grounding=grounding,
     )
 
 

@@ -105,6 +105,8 @@ def run(args: argparse.Namespace) -> int:
         f"deformation: skin volume |V/V0 - 1| mean {m['volume_mean_abs_dev']:.4f}, max "
         f"{m['volume_max_abs_dev']:.4f}; RMS edge strain {m['strain_rms']:.4f}"
     )
+    if result.floor:
+        print(format_floor(result.floor))
     if args.summary_json:
         from scenes.atomic import write_text_atomic
 
@@ -116,6 +118,26 @@ def run(args: argparse.Namespace) -> int:
         "Omniverse: open the file"
     )
     return 0
+
+
+def format_floor(floor: dict) -> str:
+    """One summary line of `sim.animate.AnimationResult.floor` (millimetres, m/s)."""
+    text = (
+        f"floor: lowest skin point {1e3 * floor['lowest_min_m']:+.1f} to "
+        f"{1e3 * floor['lowest_max_m']:+.1f} mm"
+    )
+    if "support_fraction" in floor:
+        text += f", below -5 mm on {100 * floor['frames_below_5mm']:.1f} % of frames"
+    if "support_max_above_m" in floor:
+        text += (
+            f"; support frames {100 * floor['support_fraction']:.0f} %: at most "
+            f"{1e3 * floor['support_max_above_m']:.1f} mm above, foot sliding median "
+            f"{floor['sliding_median_mps']:.3f} m/s, 95th percentile "
+            f"{floor['sliding_p95_mps']:.3f} m/s"
+        )
+    if "grounding" in floor:
+        text += f"\n  grounding: {floor['grounding']}"
+    return text
 
 
 def write_gif(stage: Path, path: Path, first: int, count: int, fps: float, pictures: int = 24):

@@ -1,0 +1,190 @@
+"""Standing on the floor: a vertical correction of a retargeted clip so its feet neither sink
+nor float, and the floor figures of a played clip (height of the lowest skin point, foot
+sliding).
+
+**Lowest skin point.** The skin is posed by linear blend skinning with the model's weights
+(`lbs_indices`, `lbs_weights`) from each segment's rigid motion; its lowest point per frame is
+what touches the floor (z = 0). The deformation moves the soles by a few millimetres at most
+(the feet are anchored to their bones), so LBS is a good and cheap stand-in for it.
+
+**Support.** A frame is a support frame when the lowest skin point, followed as a material point
+(the same vertex one frame earlier and later), moves slower than `SUPPORT_SPEED`: a foot that
+carries the body stays put, a swinging foot or a body in flight moves at metres per second
+(a trailing foot can be still horizontally while it lifts, hence the speed in 3-D).
+
+**Correction (vertical only; horizontal motion is never changed).**
+
+- A clip without root positions (it plays in place, our root held at its rest height) is shifted
+  on every frame so that its lowest point touches the floor.
+- A clip with root positions keeps its vertical motion except for the offset between the
+  mocap's feet and ours (other proportions and other feet: the CMU walk's heel goes 4 cm into
+  our floor): on support frames the shift puts the lowest point on the floor; between support
+  frames (flight, or a jump) the shift is interpolated linearly, so the flight arc is the
+  mocap's, and raised where that would still take a point below the floor.
+
+No foot locking (leg IK pinning a planted foot): it would change the mocap's joint angles, and
+sliding is reported instead (`FloorStats`); the tracked drive holds the feet with floor contact
+and friction.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+#: Speed (m/s) of the lowest skin point below which a foot carries the body.
+SUPPORT_SPEED = 0.5
+#: Frames per chunk when skinning a whole clip (bounds the memory to chunk x V x K x 3).
+_CHUNK = 16
+
+
+def segment_motion_of(moved) -> tuple[np.ndarray, np.ndarray]:
+    """Rigid motion (R (F, J, 3, 3), t (F, J, 3)) of every segment of a
+    `sim.retarget.RetargetedMotion` from its rest pose: p = R p_rest + t, metres."""
+    rot = moved.deltas
+    heads = moved.skeleton.heads
+    trans = moved.positions() - np.einsum("fjab,jb->fja", rot, heads)
+    return rot, trans
+
+
+def _skin(rest, indices, weights, rot, trans, vertices=None) -> np.ndarray:
+    """LBS points (F, V', 3) for frames of rot (F, J, 3, 3), trans (F, J, 3); all vertices or
+    the given (V',) subset (then per frame: vertices is (F,) and V' = 1)."""
+    if vertices is None:
+        idx, w, p = indices, weights.astype(np.float64), rest
+        r = rot[:, idx]  # (F, V, K, 3, 3)
+        t = trans[:, idx]
+        moved = np.einsum("fvkab,vb->fvka", r, p) + t
+        return np.einsum("fvka,vk->fva", moved, w)
+    f = np.arange(len(vertices))
+    idx = indices[vertices]  # (F, K)
+    w = weights[vertices].astype(np.float64)
+    r = rot[f[:, None], idx]  # (F, K, 3, 3)
+    t = trans[f[:, None], idx]
+    moved = np.einsum("fkab,fb->fka", r, rest[vertices]) + t
+    return np.einsum("fka,fk->fa", moved, w)[:, None, :]
+
+
+@dataclasses.dataclass(frozen=True)
+class FloorTrack:
+    """The lowest skin point of every frame.
+
+    Attributes:
+        heights: (F,) float64 height of the lowest skin point above the floor, m.
+        vertices: (F,) int64 the skin vertex that is lowest.
+        speeds: (F,) float64 speed of that vertex as a material point, m/s (central
+            differences, one-sided at the ends; 0 for a single frame).
+        support: (F,) bool speeds < `SUPPORT_SPEED`.
+    """
+
+    heights: np.ndarray
+    vertices: np.ndarray
+    speeds: np.ndarray
+    support: np.ndarray
+
+
+def floor_track(rest, indices, weights, rot, trans, fps: float) -> FloorTrack:
+    """The lowest point of the LBS skin of rest (V, 3) posed by rot/trans (F, J, ...)."""
+    rest = np.asarray(rest, dtype=np.float64)
+    frames = len(rot)
+    heights = np.empty(frames)
+    verts = np.empty(frames, dtype=np.int64)
+    for a in range(0, frames, _CHUNK):
+        z = _skin(rest, indices, weights, rot[a : a + _CHUNK], trans[a : a + _CHUNK])[..., 2]
+        verts[a : a + _CHUNK] = np.argmin(z, axis=1)
+        heights[a : a + _CHUNK] = z[np.arange(len(z)), verts[a : a + _CHUNK]]
+    if frames == 1:
+        return FloorTrack(heights, verts, np.zeros(1), np.ones(1, dtype=bool))
+    prev = np.maximum(np.arange(frames) - 1, 0)
+    nxt = np.minimum(np.arange(frames) + 1, frames - 1)
+    p0 = _skin(rest, indices, weights, rot[prev], trans[prev], verts)[:, 0]
+    p1 = _skin(rest, indices, weights, rot[nxt], trans[nxt], verts)[:, 0]
+    speeds = np.linalg.norm(p1 - p0, axis=1) * fps / (nxt - prev)
+    return FloorTrack(heights, verts, speeds, speeds < SUPPORT_SPEED)
+
+
+def vertical_correction(track: FloorTrack, in_place: bool) -> np.ndarray:
+    """(F,) float64 upward shift (m) of the whole body per frame (module docstring)."""
+    h = track.heights
+    if in_place:
+        return -h
+    support = np.flatnonzero(track.support)
+    if support.size == 0:
+        return np.full_like(h, -h.min())
+    shift = np.interp(np.arange(len(h)), support, -h[support])
+    return np.maximum(shift, -h)
+
+
+def ground_motion(moved, rest, indices, weights):
+    """`moved` (a RetargetedMotion) with its root shifted vertically so it stands on the floor
+    (module docstring), and a JSON-ready dict describing what was done."""
+    rot, trans = segment_motion_of(moved)
+    track = floor_track(rest, indices, weights, rot, trans, moved.fps)
+    shift = vertical_correction(track, moved.in_place)
+    root = moved.root_positions.copy()
+    root[:, 2] += shift
+    out = dataclasses.replace(moved, root_positions=root, _positions=None)
+    how = (
+        "no root positions in the clip: lowest skin point put on the floor on every frame"
+        if moved.in_place
+        else "root positions kept, lowest skin point put on the floor on support frames"
+    )
+    info = {
+        "grounding": how + " (vertical shift only)",
+        "shift_min_m": float(shift.min()),
+        "shift_max_m": float(shift.max()),
+        "support_fraction_before": float(track.support.mean()),
+    }
+    return out, info
+
+
+class FloorStats:
+    """Floor figures of played skin frames, accumulated frame by frame (`add`, `result`).
+
+    Per frame: the lowest skin point's height (m) and the velocity (m/s) of that vertex since
+    the previous frame (a material point). Support frames are those where its speed is below
+    `SUPPORT_SPEED`; foot sliding is its horizontal speed on support frames.
+    """
+
+    def __init__(self, fps: float) -> None:
+        self.fps = float(fps)
+        self.prev: np.ndarray | None = None
+        self.heights: list[float] = []
+        self.speeds: list[float] = []
+        self.sliding: list[float] = []
+
+    def add(self, points: np.ndarray) -> None:
+        p = np.asarray(points, dtype=np.float64)
+        v = int(np.argmin(p[:, 2]))
+        self.heights.append(float(p[v, 2]))
+        if self.prev is not None:
+            step = (p[v] - self.prev[v]) * self.fps
+            self.speeds.append(float(np.linalg.norm(step)))
+            self.sliding.append(float(np.linalg.norm(step[:2])))
+        self.prev = p
+
+    def result(self) -> dict[str, float]:
+        """JSON-ready: lowest_min_m (most below the floor: negative), frames_below_5mm
+        (fraction), support_fraction, support_max_above_m, support_above_10mm (fraction of
+        support frames), sliding_median_mps and sliding_p95_mps (support frames)."""
+        h = np.asarray(self.heights)
+        if len(h) < 2:
+            return {"lowest_min_m": float(h.min()), "lowest_max_m": float(h.max())}
+        s = np.asarray(self.speeds)
+        hs = h[1:]
+        sup = s < SUPPORT_SPEED
+        out = {
+            "lowest_min_m": float(h.min()),
+            "lowest_max_m": float(h.max()),
+            "frames_below_5mm": float(np.mean(h < -0.005)),
+            "support_fraction": float(sup.mean()),
+        }
+        if sup.any():
+            out |= {
+                "support_max_above_m": float(hs[sup].max()),
+                "support_above_10mm": float(np.mean(hs[sup] > 0.01)),
+                "sliding_median_mps": float(np.median(np.asarray(self.sliding)[sup])),
+                "sliding_p95_mps": float(np.percentile(np.asarray(self.sliding)[sup], 95)),
+            }
+        return out
