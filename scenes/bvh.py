@@ -25,9 +25,11 @@ subject's left is +X) and in metres, converted with `scenes.frames`; ``Motion.va
 raw channel values of the file (file units, degrees).
 
 Unit ``"auto"``: the rest skeleton's height (extent along the up axis of all joints and End Sites
-with offsets chained and no rotation: from the toe tips to the top of the head for a human) is
-compared with a 1.7 m person, and the candidate unit among metres, centimetres, millimetres,
-inches and CMU ASF units whose result is closest in ratio (|log(h * unit / 1.7 m)| smallest) wins.
+with offsets chained and no rotation: from the toe tips to the top of the head for a human; or,
+if larger, the longest path along the bones / 1.3, which does not depend on the zero pose: a
+file whose bones all lie along X at zero rotation has no height) is compared with a 1.7 m
+person, and the candidate unit among metres, centimetres, millimetres, inches and CMU ASF units
+whose result is closest in ratio (|log(h * unit / 1.7 m)| smallest) wins.
 Neighbouring candidates differ by factors of 2.2 (CMU unit / inch) to 10, so a skeleton whose rest
 height is between 1.15 m and 2.5 m is recognised in any of these units (a shorter one written in
 inches would be taken for CMU units). Give the unit explicitly for children's or non-human
@@ -370,7 +372,7 @@ def _auto_unit(
     for j, p in enumerate(parser.parents):
         rest[j] = offsets[j] if p < 0 else rest[p] + offsets[j]
     points = np.concatenate([rest, rest[parser.end_parents] + end_offsets])
-    height = float(np.ptp(points[:, up]))
+    height = max(float(np.ptp(points[:, up])), _tree_diameter(parser, offsets, end_offsets) / 1.3)
     if not (math.isfinite(height) and height > 0.0):
         raise BVHError(
             f"{source}:{parser.root_line}: cannot infer the unit: the rest skeleton has no "
@@ -379,6 +381,25 @@ def _auto_unit(
     names = list(UNITS_M)
     scores = [abs(math.log(height * UNITS_M[n] / AUTO_UNIT_TARGET_HEIGHT_M)) for n in names]
     return UNITS_M[names[int(np.argmin(scores))]]
+
+
+def _tree_diameter(parser: _HierarchyParser, offsets: np.ndarray, end_offsets: np.ndarray) -> float:
+    """Longest path between two joints or End Sites along the bones (file units): for a human
+    about 1.3 x the height (toes to the other hand's fingertips), whatever the zero pose."""
+    count = len(parser.parents)
+    lengths = np.linalg.norm(offsets, axis=1)
+    down = np.zeros(count)  # longest path from each joint down into its subtree
+    best = 0.0
+    ends = np.linalg.norm(end_offsets, axis=1) if len(end_offsets) else np.zeros(0)
+    for e, p in enumerate(parser.end_parents):
+        best = max(best, down[p] + ends[e])
+        down[p] = max(down[p], ends[e])
+    for j in range(count - 1, 0, -1):
+        p = parser.parents[j]
+        reach = down[j] + lengths[j]
+        best = max(best, down[p] + reach)
+        down[p] = max(down[p], reach)
+    return float(best)
 
 
 @dataclass

@@ -32,6 +32,7 @@ class AnimationResult:
     sim_params: dict = field(default_factory=dict)
     metrics: dict[str, float] = field(default_factory=dict)
     floor: dict = field(default_factory=dict)
+    rest: str = ""
 
     @property
     def ms_per_frame(self) -> float:
@@ -144,13 +145,15 @@ def animate(
     frames: str | None = None,
     sim_params=None,
     mapping=None,
+    rest_frame="auto",
     metadata: dict | None = None,
     progress: Callable[[int, int], None] | None = None,
     normals: str | None = None,
     device: str = "cpu",
 ) -> AnimationResult:
     """Play the BVH clip `motion_path` on the fitted `model` and write the USD stage `output`
-    (.usdc or .usda). `frames` is 'A:B' in clip frames; `progress(done, total)` per frame;
+    (.usdc or .usda). `frames` is 'A:B' in clip frames; `rest_frame`: "auto", None (zero
+    rotations) or a frame (`sim.retarget.retarget`); `progress(done, total)` per frame;
     `normals`: None (viewers compute them), "static" or "per_frame" (see exports.usd_writer)."""
     from exports.usd_static import StageStatic
     from exports.usd_writer import UsdAnimationWriter
@@ -172,7 +175,7 @@ def animate(
         seconds[name] = seconds.get(name, 0.0) + now - clock
         clock = now
 
-    whole = retarget(read_bvh(motion_path), model.skeleton, mapping)
+    whole = retarget(read_bvh(motion_path), model.skeleton, mapping, rest_frame=rest_frame)
     a, b = resolve_frames(whole, frames)  # from frame 1 when frame 0 is the file's rest pose
     driven = drive_clip(model, whole.slice(a, b), mode, first_frame=a)
     lap("drive")
@@ -185,6 +188,7 @@ def animate(
         "motion": str(motion_path),
         "frames": f"{a}:{b}",
         "mode": mode,
+        "rest_pose": whole.rest_how,
         "model": model.name,
         "sim_params": asdict(params),
         **(metadata or {}),
@@ -201,7 +205,7 @@ def animate(
             check_frame(state, a + i, model)
             lap("deform")
             running.add(state.skin_points)
-            floor.add(state.skin_points)
+            floor.add(state.skin_points, driven.support is None or bool(driven.support[i]))
             lap("metrics")
             write_state(writer, static, a + i, state)
             lap("write")
@@ -220,6 +224,7 @@ def animate(
         sim_params=asdict(params),
         metrics=running.result(),
         floor={**driven.grounding, **floor.result()},
+        rest=whole.rest_how,
     )
 
 

@@ -89,8 +89,8 @@ def load_fit(fit: str | os.PathLike, cache_dir: str | os.PathLike | None = None)
 
 def resolve_frames(motion, frames: str | tuple[int, int] | None) -> tuple[int, int]:
     """Clip frames [a, b) of a `sim.retarget.RetargetedMotion` as `sim.animate.animate` plays
-    them: 'A:B' text or a pair; None = the whole clip, from frame 1 when frame 0 is the file's
-    rest pose (CMU: the converter's T-pose)."""
+    them: 'A:B' text or a pair; None = the whole clip without its lead-in (frame 0 when it is
+    the file's reference T- or A-pose, `sim.retarget.choose_rest`)."""
     from sim.animate import parse_frames
 
     n = motion.n_frames
@@ -100,8 +100,8 @@ def resolve_frames(motion, frames: str | tuple[int, int] | None) -> tuple[int, i
             raise InputError(f"frames {a}:{b}: outside the clip, which has frames 0..{n - 1}")
         return a, b
     a, b = parse_frames(frames, n)
-    if frames is None and motion.rest_frame == 0 and n > 1:
-        a = 1
+    if frames is None and n > motion.lead_in:
+        a = motion.lead_in
     return a, b
 
 
@@ -115,6 +115,7 @@ class DrivenClip:
         rest_rotations: (J, 3, 3) the segments' rest body frames (for USD bone transforms).
         first_frame: clip frame of row 0.  fps: frames per second.  mode: the drive mode.
         grounding: what `sim.grounding.ground_motion` did (JSON-ready; empty when not grounded).
+        support: (F,) bool frames where a foot carries the body (None when not grounded).
     """
 
     rotations: np.ndarray
@@ -124,6 +125,7 @@ class DrivenClip:
     fps: float
     mode: str
     grounding: dict = field(default_factory=dict)
+    support: np.ndarray | None = None
 
     @property
     def n_frames(self) -> int:
@@ -141,13 +143,13 @@ def drive_clip(
     from sim.drive import drive
     from sim.grounding import ground_motion
 
-    grounding = {}
+    grounding, support = {}, None
     if ground:
-        moved, grounding = ground_motion(
+        moved, grounding, support = ground_motion(
             moved, model.skin_vertices, model.lbs_indices, model.lbs_weights
         )
     art = articulated_from_fitted(model)
-    transforms = drive(art, moved, mode=mode)
+    transforms = drive(art, moved, mode=mode, first_frame=first_frame)
     rot, trans = segment_motion(transforms, art.rest_rotations, model.joint_heads)
     fps = float(moved.fps)
     if abs(fps - round(fps)) < 0.01:
@@ -160,6 +162,7 @@ def drive_clip(
         fps=fps,
         mode=mode,
         grounding=grounding,
+        support=support,
     )
 
 

@@ -136,6 +136,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--mapping", help="JSON joint-name map for BVHs with other joint names")
     p.add_argument(
+        "--rest-frame",
+        dest="rest_frame",
+        default="auto",
+        metavar="auto|none|N",
+        help="the BVH's rest pose, matched to the body's: auto (default: a T- or A-pose first "
+        "frame, found by its pose and left out of the animation; else the zero rotations if they "
+        "are a human pose; else the clip's most neutral frame), none (zero rotations) or a frame "
+        "number",
+    )
+    p.add_argument(
         "--normals",
         choices=["none", "static", "per_frame"],
         default="none",

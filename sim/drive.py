@@ -321,9 +321,14 @@ def tracking_spec(
 
 
 def drive_tracked(
-    body: ArticulatedBody, motion: RetargetedMotion, params: TrackingParams | None = None
+    body: ArticulatedBody,
+    motion: RetargetedMotion,
+    params: TrackingParams | None = None,
+    first_frame: int = 0,
 ) -> SegmentTransforms:
-    """Simulated tracking of the kinematic targets with mocap welds (module docstring).
+    """Simulated tracking of the kinematic targets with mocap welds (module docstring). The
+    state starts at `motion`'s first frame, posed and moving as the clip there; errors count
+    frames from `first_frame` (the clip's number of `motion`'s first frame).
 
     Raises:
         SimulationDiverged: NaN/Inf in a target or in the state (frame and segment named).
@@ -346,8 +351,9 @@ def drive_tracked(
     if bad.any():
         f, j = (int(x) for x in np.argwhere(bad)[0])
         raise SimulationDiverged(
-            f"{motion.source}: frame {f}: the target of segment {names[j]!r} is not finite",
-            f,
+            f"{motion.source}: frame {f + first_frame}: the target of segment {names[j]!r} "
+            "is not finite",
+            f + first_frame,
             names[j],
         )
     target_quat = matrices_to_quats_wxyz(target_rot)
@@ -395,7 +401,7 @@ def drive_tracked(
             data.mocap_quat[:] = sub_quat[f, s]
             mujoco.mj_step(model, data)
             if any(int(data.warning[w].number) != n for w, n in warn_count.items()):
-                _raise_diverged(model, data, warn_count, f, motion.source)
+                _raise_diverged(model, data, warn_count, f + first_frame, motion.source)
             lin = np.abs(data.qvel[linear]).max(initial=0.0)
             ang = np.abs(data.qvel[angular]).max(initial=0.0)
             if not (lin <= params.max_speed and ang <= params.max_angular_speed):
@@ -403,8 +409,9 @@ def drive_tracked(
                 if nonfinite.size:
                     seg = model.body(dof_body[nonfinite[0]]).name
                     raise SimulationDiverged(
-                        f"{motion.source}: frame {f}: the velocity of segment {seg!r} is NaN/Inf",
-                        f,
+                        f"{motion.source}: frame {f + first_frame}: the velocity of segment "
+                        f"{seg!r} is NaN/Inf",
+                        f + first_frame,
                         seg,
                     )
                 scaled = np.abs(data.qvel).copy()
@@ -413,10 +420,10 @@ def drive_tracked(
                 dof = int(np.argmax(scaled))
                 seg = model.body(dof_body[dof]).name
                 raise SimulationExploded(
-                    f"{motion.source}: frame {f}: segment {seg!r} moves at "
+                    f"{motion.source}: frame {f + first_frame}: segment {seg!r} moves at "
                     f"{abs(data.qvel[dof]):.3g} {'m/s' if dof in linear else 'rad/s'} (bound "
                     f"{params.max_speed:g} m/s, {params.max_angular_speed:g} rad/s)",
-                    f,
+                    f + first_frame,
                     seg,
                 )
         mujoco.mj_kinematics(model, data)
@@ -481,10 +488,12 @@ def drive(
     motion: RetargetedMotion,
     mode: str = "kinematic",
     params: TrackingParams | None = None,
+    first_frame: int = 0,
 ) -> SegmentTransforms:
-    """Run `mode` ("kinematic" or "tracked") and return the segment transforms."""
+    """Run `mode` ("kinematic" or "tracked") and return the segment transforms; errors count
+    frames from `first_frame` (the clip's number of `motion`'s first frame)."""
     if mode == "kinematic":
         return drive_kinematic(body, motion)
     if mode == "tracked":
-        return drive_tracked(body, motion, params)
+        return drive_tracked(body, motion, params, first_frame)
     raise ValueError(f"unknown drive mode {mode!r}; expected one of {', '.join(MODES)}")

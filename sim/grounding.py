@@ -7,10 +7,12 @@ sliding).
 what touches the floor (z = 0). The deformation moves the soles by a few millimetres at most
 (the feet are anchored to their bones), so LBS is a good and cheap stand-in for it.
 
-**Support.** A frame is a support frame when the lowest skin point, followed as a material point
-(the same vertex one frame earlier and later), moves slower than `SUPPORT_SPEED`: a foot that
-carries the body stays put, a swinging foot or a body in flight moves at metres per second
-(a trailing foot can be still horizontally while it lifts, hence the speed in 3-D).
+**Support.** A frame is a support frame when a foot carries the body: the lowest skin point,
+followed as a material point (the same vertex one frame earlier and later), moves slower than
+`SUPPORT_SPEED` (a planted foot stays put; a swinging foot or a body in flight moves at metres
+per second; a trailing foot can be still horizontally while it lifts, hence the speed in 3-D).
+A clip that plays in place slides its planted foot backwards at walking speed, so there only
+the vertical speed counts (after the correction below).
 
 **Correction (vertical only; horizontal motion is never changed).**
 
@@ -73,14 +75,14 @@ class FloorTrack:
     Attributes:
         heights: (F,) float64 height of the lowest skin point above the floor, m.
         vertices: (F,) int64 the skin vertex that is lowest.
-        speeds: (F,) float64 speed of that vertex as a material point, m/s (central
+        velocities: (F, 3) float64 velocity of that vertex as a material point, m/s (central
             differences, one-sided at the ends; 0 for a single frame).
-        support: (F,) bool speeds < `SUPPORT_SPEED`.
+        support: (F,) bool speed < `SUPPORT_SPEED`.
     """
 
     heights: np.ndarray
     vertices: np.ndarray
-    speeds: np.ndarray
+    velocities: np.ndarray
     support: np.ndarray
 
 
@@ -95,13 +97,14 @@ def floor_track(rest, indices, weights, rot, trans, fps: float) -> FloorTrack:
         verts[a : a + _CHUNK] = np.argmin(z, axis=1)
         heights[a : a + _CHUNK] = z[np.arange(len(z)), verts[a : a + _CHUNK]]
     if frames == 1:
-        return FloorTrack(heights, verts, np.zeros(1), np.ones(1, dtype=bool))
+        return FloorTrack(heights, verts, np.zeros((1, 3)), np.ones(1, dtype=bool))
     prev = np.maximum(np.arange(frames) - 1, 0)
     nxt = np.minimum(np.arange(frames) + 1, frames - 1)
     p0 = _skin(rest, indices, weights, rot[prev], trans[prev], verts)[:, 0]
     p1 = _skin(rest, indices, weights, rot[nxt], trans[nxt], verts)[:, 0]
-    speeds = np.linalg.norm(p1 - p0, axis=1) * fps / (nxt - prev)
-    return FloorTrack(heights, verts, speeds, speeds < SUPPORT_SPEED)
+    velocities = (p1 - p0) * (fps / (nxt - prev))[:, None]
+    support = np.linalg.norm(velocities, axis=1) < SUPPORT_SPEED
+    return FloorTrack(heights, verts, velocities, support)
 
 
 def vertical_correction(track: FloorTrack, in_place: bool) -> np.ndarray:
@@ -118,13 +121,18 @@ def vertical_correction(track: FloorTrack, in_place: bool) -> np.ndarray:
 
 def ground_motion(moved, rest, indices, weights):
     """`moved` (a RetargetedMotion) with its root shifted vertically so it stands on the floor
-    (module docstring), and a JSON-ready dict describing what was done."""
+    (module docstring); a JSON-ready dict describing what was done; and the (F,) bool support
+    frames (a foot carries the body)."""
     rot, trans = segment_motion_of(moved)
     track = floor_track(rest, indices, weights, rot, trans, moved.fps)
     shift = vertical_correction(track, moved.in_place)
     root = moved.root_positions.copy()
     root[:, 2] += shift
     out = dataclasses.replace(moved, root_positions=root, _positions=None)
+    support = track.support
+    if moved.in_place and len(shift) > 1:
+        vz = track.velocities[:, 2] + np.gradient(shift) * moved.fps
+        support = np.abs(vz) < SUPPORT_SPEED / 2
     how = (
         "no root positions in the clip: lowest skin point put on the floor on every frame"
         if moved.in_place
@@ -134,46 +142,41 @@ def ground_motion(moved, rest, indices, weights):
         "grounding": how + " (vertical shift only)",
         "shift_min_m": float(shift.min()),
         "shift_max_m": float(shift.max()),
-        "support_fraction_before": float(track.support.mean()),
     }
-    return out, info
+    return out, info, support
 
 
 class FloorStats:
     """Floor figures of played skin frames, accumulated frame by frame (`add`, `result`).
 
-    Per frame: the lowest skin point's height (m) and the velocity (m/s) of that vertex since
-    the previous frame (a material point). Support frames are those where its speed is below
-    `SUPPORT_SPEED`; foot sliding is its horizontal speed on support frames.
+    Per frame: the lowest skin point's height (m) and, on support frames (given: a foot
+    carries the body, see `ground_motion`), the horizontal speed (m/s) of that vertex since the
+    previous frame (a material point: the sliding of the supporting foot).
     """
 
     def __init__(self, fps: float) -> None:
         self.fps = float(fps)
         self.prev: np.ndarray | None = None
         self.heights: list[float] = []
-        self.speeds: list[float] = []
+        self.support: list[bool] = []
         self.sliding: list[float] = []
 
-    def add(self, points: np.ndarray) -> None:
+    def add(self, points: np.ndarray, support: bool) -> None:
         p = np.asarray(points, dtype=np.float64)
         v = int(np.argmin(p[:, 2]))
         self.heights.append(float(p[v, 2]))
-        if self.prev is not None:
-            step = (p[v] - self.prev[v]) * self.fps
-            self.speeds.append(float(np.linalg.norm(step)))
-            self.sliding.append(float(np.linalg.norm(step[:2])))
+        self.support.append(bool(support))
+        if support and self.prev is not None:
+            self.sliding.append(float(np.linalg.norm(p[v, :2] - self.prev[v, :2]) * self.fps))
         self.prev = p
 
     def result(self) -> dict[str, float]:
-        """JSON-ready: lowest_min_m (most below the floor: negative), frames_below_5mm
-        (fraction), support_fraction, support_max_above_m, support_above_10mm (fraction of
-        support frames), sliding_median_mps and sliding_p95_mps (support frames)."""
+        """JSON-ready: lowest_min_m / lowest_max_m (lowest skin point, most below and most
+        above the floor), frames_below_5mm (fraction), support_fraction, and on support frames
+        support_max_above_m, support_above_10mm (fraction), sliding_median_mps and
+        sliding_p95_mps."""
         h = np.asarray(self.heights)
-        if len(h) < 2:
-            return {"lowest_min_m": float(h.min()), "lowest_max_m": float(h.max())}
-        s = np.asarray(self.speeds)
-        hs = h[1:]
-        sup = s < SUPPORT_SPEED
+        sup = np.asarray(self.support, dtype=bool)
         out = {
             "lowest_min_m": float(h.min()),
             "lowest_max_m": float(h.max()),
@@ -181,10 +184,9 @@ class FloorStats:
             "support_fraction": float(sup.mean()),
         }
         if sup.any():
-            out |= {
-                "support_max_above_m": float(hs[sup].max()),
-                "support_above_10mm": float(np.mean(hs[sup] > 0.01)),
-                "sliding_median_mps": float(np.median(np.asarray(self.sliding)[sup])),
-                "sliding_p95_mps": float(np.percentile(np.asarray(self.sliding)[sup], 95)),
-            }
+            out["support_max_above_m"] = float(h[sup].max())
+            out["support_above_10mm"] = float(np.mean(h[sup] > 0.01))
+        if self.sliding:
+            out["sliding_median_mps"] = float(np.median(self.sliding))
+            out["sliding_p95_mps"] = float(np.percentile(self.sliding, 95))
         return out

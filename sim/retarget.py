@@ -7,8 +7,10 @@ joints in `REQUIRED_JOINTS` must have a source, else `RetargetError` lists the B
 could not be mapped; with `strict=True` any BVH joint the table does not know is an error too.
 
 **Rest-pose alignment.** The BVH rests in its own pose (zero rotations: its OFFSETs; or a chosen
-frame; by default whichever of the two is closer to a T-pose, see `choose_rest_frame`: frame 0
-for the CMU files), our skin in another (an A-pose). For a mapped bone i driven by BVH joint b, let
+frame; by default chosen from the poses alone, whatever the names, see `choose_rest`: a T- or
+A-pose first frame, left out of the animation, as in the CMU files; else the zero rotations
+when they are a human reference pose; else the clip's most neutral frame), our skin in another
+(an A-pose). For a mapped bone i driven by BVH joint b, let
 `d_b` be the BVH bone's rest direction (from b to the BVH joint driving our bone's tail child,
 or to b's End Site for a leaf) and `d_i` ours (tail - head), and `A_i` the smallest rotation
 taking `d_b` to `d_i`. Each frame our segment's world rotation *relative to its rest pose* is
@@ -23,16 +25,19 @@ R_ours(t) = R_bvh(t) · R_bvh(rest)^-1 · R_ours(rest) without A, keeps directio
 two rest poses agree: it would carry the T-pose vs A-pose difference into every frame.
 Where a bone has no direction in one skeleton (the CMU Hips, Spine1 and hands have zero length
 in the BVH), A_i is its parent's (the root's: identity), so the joint's local rotation is
-transferred as it is.
+transferred as it is. Since G_b(rest) is a pose of the clip itself, a constant change of a
+joint's axes (G_b -> G_b Q_b) cancels in G_b(t) G_b(rest)^-1: the file's convention of joint
+axes, zero pose and channel layout does not change the result.
 
 **Root.** Lengths are ours (bone directions from the BVH, bone lengths from our skeleton). The
 root translation is scaled by the leg-length ratio s = (our thigh + shin) / (the BVH's), averaged
 over both legs: the midpoint of our two hip joints (UpLeg heads) follows s times the BVH's, with
 the horizontal start moved to our rest position (so the clip starts where our skeleton stands);
-heights are scaled too, not shifted (the BVH's floor is our floor, z = 0). No foot grounding
-or IK: where the mocap's feet go lower than our proportions allow (the CMU walk's right heel
-by 3 cm), the tracked drive's floor contact corrects it. A BVH whose root has no position
-channels plays in place: our root stays at its rest position and only rotates.
+heights are scaled too, not shifted (`sim.grounding` then puts the feet on the floor). The
+hips' position comes from the BVH's forward kinematics, so whichever joint carries the motion
+(the root, or the hips below a static extra root) moves them. A BVH in which neither the hips
+nor any joint above them has position channels that change plays in place: our root stays at
+its rest position and only rotates (`in_place`).
 
 Everything is NumPy over frames and joints; units and up axis come from `scenes.bvh`.
 """
@@ -195,8 +200,11 @@ class RetargetedMotion:
         direction_joint: (J,) BVH child joint whose direction our bone follows, -1 if none.
         direction_end: (J,) BVH End Site index our (leaf) bone follows, -1 if none.
         scale: root translation scale (leg-length ratio).
-        in_place: True when the BVH had no root position channels.
+        in_place: True when no position channel at or above the BVH's hips moves.
         rest_frame: the BVH rest used: a frame index, or None for zero rotations.
+        lead_in: frames at the start that are the file's reference pose, not animation (played
+            from frame `lead_in` by default).
+        rest_how: how the rest was chosen, one line.
     """
 
     skeleton: Skeleton
@@ -211,6 +219,8 @@ class RetargetedMotion:
     scale: float
     in_place: bool
     rest_frame: int | None = None
+    lead_in: int = 0
+    rest_how: str = ""
     _positions: np.ndarray | None = field(default=None, repr=False)
 
     @property
@@ -307,43 +317,125 @@ def _bvh_rest(motion: Motion, rest_frame: int | None) -> tuple[np.ndarray, np.nd
     return pos[0], rot[0], one.end_site_positions()[0]
 
 
-#: Limb bones scored by the "auto" rest choice: (our joint, our child, reference direction).
-_T_POSE_BONES: tuple[tuple[str, str, tuple[float, float, float]], ...] = (
-    ("LeftUpLeg", "LeftLeg", (0.0, 0.0, -1.0)),
-    ("LeftLeg", "LeftFoot", (0.0, 0.0, -1.0)),
-    ("RightUpLeg", "RightLeg", (0.0, 0.0, -1.0)),
-    ("RightLeg", "RightFoot", (0.0, 0.0, -1.0)),
-    ("LeftArm", "LeftForeArm", (1.0, 0.0, 0.0)),
-    ("LeftForeArm", "LeftHand", (1.0, 0.0, 0.0)),
-    ("RightArm", "RightForeArm", (-1.0, 0.0, 0.0)),
-    ("RightForeArm", "RightHand", (-1.0, 0.0, 0.0)),
+#: Limb bones scored by the reference-pose test: (our joint, our child, kind).
+_POSE_BONES: tuple[tuple[str, str, str], ...] = (
+    ("LeftUpLeg", "LeftLeg", "leg"),
+    ("LeftLeg", "LeftFoot", "leg"),
+    ("RightUpLeg", "RightLeg", "leg"),
+    ("RightLeg", "RightFoot", "leg"),
+    ("LeftArm", "LeftForeArm", "left arm"),
+    ("LeftForeArm", "LeftHand", "left arm"),
+    ("RightArm", "RightForeArm", "right arm"),
+    ("RightForeArm", "RightHand", "right arm"),
 )
+#: Arm elevation in the body's frontal plane accepted as a T- or A-pose, degrees (0: T-pose,
+#: negative: arms down).
+ARM_ELEVATION_DEG = (-55.0, 5.0)
+#: Mean deviation (degrees) of the limb bones from a T-/A-pose under which a pose is taken as
+#: a reference (rest) pose. A walk's most neutral frame scores about 30 (arms hanging down);
+#: the CMU T-pose frames 0.5, their zero-rotation pose (legs splayed) 10.
+REFERENCE_POSE_DEG = 15.0
+
+
+def pose_score(motion: Motion, skeleton: Skeleton, sources: np.ndarray, rest) -> float:
+    """Mean deviation in degrees of the limb bones of BVH pose `rest` (a frame index, or None
+    for zero rotations) from a reference pose: legs straight down, arms straight out sideways
+    between a T-pose and an A-pose (`ARM_ELEVATION_DEG`), in the body's own frame (sideways is
+    the line through the hips, made horizontal), so the facing direction does not matter;
+    inf when too few limbs are mapped."""
+    pos, _, _ = _bvh_rest(motion, rest)
+    return float(_pose_scores(pos[None], skeleton, sources)[0])
+
+
+def _pose_scores(pos: np.ndarray, skeleton: Skeleton, sources: np.ndarray) -> np.ndarray:
+    """`pose_score` of BVH joint positions (F, J, 3): (F,) degrees."""
+    hips = [sources[skeleton.index(n)] for n in ("LeftUpLeg", "RightUpLeg")]
+    frames = len(pos)
+    if min(hips) < 0:
+        return np.full(frames, np.inf)
+    side = pos[:, hips[0]] - pos[:, hips[1]]
+    side[:, 2] = 0.0
+    norm = np.linalg.norm(side, axis=1, keepdims=True)
+    side = np.where(norm > 1e-9, side / np.maximum(norm, 1e-12), [1.0, 0.0, 0.0])
+    up = np.array([0.0, 0.0, 1.0])
+    forward = np.cross(up, side)
+    total, count = np.zeros(frames), 0
+    lo, hi = np.radians(ARM_ELEVATION_DEG)
+    for bone, child, kind in _POSE_BONES:
+        b, c = sources[skeleton.index(bone)], sources[skeleton.index(child)]
+        if b < 0 or c < 0:
+            continue
+        d = pos[:, c] - pos[:, b]
+        length = np.linalg.norm(d, axis=1)
+        if not (length > MIN_DIRECTION_LENGTH).all():
+            continue
+        d = d / length[:, None]
+        if kind == "leg":
+            dev = np.arccos(np.clip(-d[:, 2], -1.0, 1.0))
+        else:
+            lateral = np.einsum("fa,fa->f", d, side) * (1.0 if kind == "left arm" else -1.0)
+            front = np.einsum("fa,fa->f", d, forward)
+            elevation = np.arctan2(d[:, 2], lateral)
+            dev = np.abs(np.arcsin(np.clip(front, -1.0, 1.0))) + np.maximum(
+                0.0, np.maximum(lo - elevation, elevation - hi)
+            )
+        total += dev
+        count += 1
+    if count < 4:
+        return np.full(frames, np.inf)
+    return np.degrees(total / count)
+
+
+@dataclass(frozen=True)
+class RestChoice:
+    """The BVH rest pose picked by `choose_rest`.
+
+    Attributes:
+        frame: the rest pose's frame, or None for zero rotations (the OFFSETs).
+        lead_in: frames at the start that are a reference pose, left out of the animation.
+        how: one line for the summary.
+    """
+
+    frame: int | None
+    lead_in: int
+    how: str
+
+
+def choose_rest(motion: Motion, skeleton: Skeleton, sources: np.ndarray) -> RestChoice:
+    """The BVH rest pose for `rest_frame="auto"`, from the poses alone (`pose_score`):
+
+    1. frame 0 when it is a reference (T- or A-) pose and at least as close to one as the zero
+       rotations: it is then left out of the animation (the CMU files' T-pose frame; a
+       Poser-style file's);
+    2. else the zero-rotation pose when it is a reference pose (Mixamo-style files);
+    3. else (no human rest pose in the file: a zero pose with every bone along X, no T-pose
+       frame) the clip's frame closest to one: directions are matched there, and the twist
+       about each bone is the one the motion shows in that frame.
+
+    Only the twist about each bone depends on this choice (directions always match), and a
+    twist is carried over relative to the BVH's rest: the rest should be a neutral pose.
+    """
+    zero = pose_score(motion, skeleton, sources, None)
+    first = pose_score(motion, skeleton, sources, 0)
+    if first <= REFERENCE_POSE_DEG and first <= zero and motion.n_frames > 1:
+        return RestChoice(0, 1, f"frame 0 is a reference pose ({first:.1f} deg off), left out")
+    if zero <= REFERENCE_POSE_DEG:
+        return RestChoice(None, 0, f"zero rotations ({zero:.1f} deg off a reference pose)")
+    pos, _ = motion.forward_kinematics()
+    scores = _pose_scores(pos, skeleton, sources)
+    best = int(np.argmin(scores))
+    return RestChoice(
+        best,
+        0,
+        f"no reference pose in the file (zero rotations {zero:.0f} deg off, frame 0 "
+        f"{first:.0f} deg off): bone directions matched on frame {best}, the most neutral "
+        f"({scores[best]:.0f} deg off)",
+    )
 
 
 def choose_rest_frame(motion: Motion, skeleton: Skeleton, sources: np.ndarray) -> int | None:
-    """The BVH rest pose for `rest_frame="auto"`: zero rotations (None) or frame 0, whichever
-    is closer to a T-pose with vertical legs (sum of the limb bones' angles to -Z / +-X).
-
-    Only the twist about each bone depends on this choice (directions always match), and a
-    twist is carried over relative to the BVH's rest: the rest should be a neutral pose. The
-    CMU conversions' OFFSET pose splays the legs by 21 degrees, which rolls the feet by as much;
-    their frame 0 is a proper T-pose. Mixamo-style files rest in a T-pose at zero rotations and
-    start animating at frame 0.
-    """
-    scores = []
-    for candidate in (None, 0):
-        pos, _, _ = _bvh_rest(motion, candidate)
-        total = 0.0
-        for bone, child, ref in _T_POSE_BONES:
-            b, c = sources[skeleton.index(bone)], sources[skeleton.index(child)]
-            if b < 0 or c < 0:
-                continue
-            d = pos[c] - pos[b]
-            norm = np.linalg.norm(d)
-            if norm > MIN_DIRECTION_LENGTH:
-                total += float(np.arccos(np.clip(np.dot(d / norm, ref), -1.0, 1.0)))
-        scores.append(total)
-    return 0 if scores[1] < scores[0] else None
+    """`choose_rest(...).frame`."""
+    return choose_rest(motion, skeleton, sources).frame
 
 
 def _leg_length(points: np.ndarray, hip: int, knee: int, ankle: int) -> float:
@@ -380,9 +472,18 @@ def retarget(
     m = map_joint_names(motion, skeleton, mapping, strict)
     src = m.sources
     if rest_frame == "auto":
-        rest_frame = choose_rest_frame(motion, skeleton, src)
+        choice = choose_rest(motion, skeleton, src)
+    elif rest_frame is None or rest_frame == "none":
+        choice = RestChoice(None, 0, "zero rotations (as asked)")
     elif isinstance(rest_frame, str):
-        raise InputError(f"rest_frame must be a frame index, None or 'auto', got {rest_frame!r}")
+        raise InputError(f"rest_frame must be a frame index, 'none' or 'auto', got {rest_frame!r}")
+    else:
+        rest_frame = int(rest_frame)
+        lead = 1 if rest_frame == 0 and motion.n_frames > 1 else 0
+        choice = RestChoice(
+            rest_frame, lead, f"frame {rest_frame} (as asked)" + (", left out" if lead else "")
+        )
+    rest_frame = choice.frame
     rest_pos, rest_rot, rest_end = _bvh_rest(motion, rest_frame)
     count = len(skeleton.names)
     bones = skeleton.bone_vectors
@@ -464,6 +565,8 @@ def retarget(
         scale=scale,
         in_place=in_place,
         rest_frame=rest_frame,
+        lead_in=choice.lead_in,
+        rest_how=choice.how,
     )
 
 
@@ -487,16 +590,30 @@ def _root_path(
     scale = float(ours / theirs) if root_scale is None else float(root_scale)
     frames = motion.n_frames
     root = skeleton.parents.tolist().index(-1)
-    if motion.root_translation() is None:
-        return np.broadcast_to(skeleton.heads[root], (frames, 3)).copy(), scale, True
     hips = [leg[0] for leg in legs]
     bvh_pos, _ = motion.forward_kinematics()
+    if not _translates(motion, int(src[skeleton.index("Hips")])):
+        return np.broadcast_to(skeleton.heads[root], (frames, 3)).copy(), scale, True
     bvh_centre = bvh_pos[:, [src[h] for h in hips]].mean(axis=1)
     our_centre_rest = skeleton.heads[hips].mean(axis=0)
     target = scale * bvh_centre
     target[:, :2] += our_centre_rest[:2] - target[0, :2]
     rel = _chain_positions(skeleton, deltas)[:, hips].mean(axis=1)
     return target - rel, scale, False
+
+
+def _translates(motion: Motion, joint: int) -> bool:
+    """Whether `joint` or one of its BVH ancestors has position channels that change over the
+    clip (a static extra root above the hips carries no motion: the hips' own channels do)."""
+    values = motion.values
+    starts = np.concatenate([[0], np.cumsum([len(c) for c in motion.channels])])
+    j = joint
+    while j >= 0:
+        for k, name in enumerate(motion.channels[j]):
+            if name.endswith("position") and np.ptp(values[:, starts[j] + k]) > 1e-9:
+                return True
+        j = int(motion.parents[j])
+    return False
 
 
 def load_motion(

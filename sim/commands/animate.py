@@ -74,6 +74,7 @@ def run(args: argparse.Namespace) -> int:
         frames=args.frames,
         sim_params=params,
         mapping=args.mapping,
+        rest_frame=parse_rest_frame(args.rest_frame),
         metadata={"fit": args.model, "fit_source": how},
         progress=progress,
         normals=None if args.normals == "none" else args.normals,
@@ -85,6 +86,7 @@ def run(args: argparse.Namespace) -> int:
         f"wrote {output} ({result.file_mb:.1f} MB): {result.frames} frames from frame "
         f"{result.first_frame} at {result.fps:.0f} fps, mode {result.mode}"
     )
+    print(f"rest pose: {result.rest}")
     print(
         f"model {model.name} ({how}, {fit_seconds:.2f} s); drive {s.get('drive', 0):.2f} s, "
         f"setup {s.get('setup', 0):.2f} s, deform {s.get('deform', 0):.2f} s, "
@@ -120,18 +122,31 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def parse_rest_frame(text: str):
+    """--rest-frame: "auto", None for "none", or a frame number; InputError otherwise."""
+    key = str(text).strip().lower()
+    if key in ("auto", "none"):
+        return None if key == "none" else "auto"
+    if key.isdigit():
+        return int(key)
+    raise InputError(f"--rest-frame {text!r}: expected auto, none or a frame number")
+
+
 def format_floor(floor: dict) -> str:
-    """One summary line of `sim.animate.AnimationResult.floor` (millimetres, m/s)."""
+    """Summary lines of `sim.animate.AnimationResult.floor` (millimetres, m/s)."""
     text = (
         f"floor: lowest skin point {1e3 * floor['lowest_min_m']:+.1f} to "
-        f"{1e3 * floor['lowest_max_m']:+.1f} mm"
+        f"{1e3 * floor['lowest_max_m']:+.1f} mm, more than 5 mm below on "
+        f"{100 * floor['frames_below_5mm']:.1f} % of frames"
     )
-    if "support_fraction" in floor:
-        text += f", below -5 mm on {100 * floor['frames_below_5mm']:.1f} % of frames"
     if "support_max_above_m" in floor:
         text += (
-            f"; support frames {100 * floor['support_fraction']:.0f} %: at most "
-            f"{1e3 * floor['support_max_above_m']:.1f} mm above, foot sliding median "
+            f"; on support frames ({100 * floor['support_fraction']:.0f} %) at most "
+            f"{1e3 * floor['support_max_above_m']:.1f} mm above"
+        )
+    if "sliding_median_mps" in floor:
+        text += (
+            f"\n  foot sliding (supporting foot, horizontal): median "
             f"{floor['sliding_median_mps']:.3f} m/s, 95th percentile "
             f"{floor['sliding_p95_mps']:.3f} m/s"
         )
