@@ -394,11 +394,14 @@ class RestChoice:
         frame: the rest pose's frame, or None for zero rotations (the OFFSETs).
         lead_in: frames at the start that are a reference pose, left out of the animation.
         how: one line for the summary.
+        from_motion: no reference pose in the file: `frame` is only the clip's most neutral
+            pose, so the root is also turned to match the hips there (`_root_alignment`).
     """
 
     frame: int | None
     lead_in: int
     how: str
+    from_motion: bool = False
 
 
 def choose_rest(motion: Motion, skeleton: Skeleton, sources: np.ndarray) -> RestChoice:
@@ -427,10 +430,24 @@ def choose_rest(motion: Motion, skeleton: Skeleton, sources: np.ndarray) -> Rest
     return RestChoice(
         best,
         0,
-        f"no reference pose in the file (zero rotations {zero:.0f} deg off, frame 0 "
+        from_motion=True,
+        how=f"no reference pose in the file (zero rotations {zero:.0f} deg off, frame 0 "
         f"{first:.0f} deg off): bone directions matched on frame {best}, the most neutral "
-        f"({scores[best]:.0f} deg off)",
+        f"({scores[best]:.0f} deg off); hip line matched",
     )
+
+
+def _root_alignment(skeleton: Skeleton, src: np.ndarray, rest_pos: np.ndarray) -> np.ndarray:
+    """A for our root when the BVH rest is not a reference pose: the smallest rotation taking
+    the BVH's hip line (right hip -> left hip) in that pose to ours, so our pelvis there has the
+    clip's heading and sideways tilt and our rest's forward tilt (identity when a hip is
+    unmapped)."""
+    hips = [skeleton.index(n) for n in ("LeftUpLeg", "RightUpLeg")]
+    if min(src[hips]) < 0:
+        return np.eye(3)
+    theirs = rest_pos[src[hips[0]]] - rest_pos[src[hips[1]]]
+    ours = skeleton.heads[hips[0]] - skeleton.heads[hips[1]]
+    return minimal_rotation(theirs, ours)
 
 
 def choose_rest_frame(motion: Motion, skeleton: Skeleton, sources: np.ndarray) -> int | None:
@@ -504,7 +521,10 @@ def retarget(
     direction_end = np.full(count, -1, dtype=np.int64)
     align = np.empty((count, 3, 3))
     for j, p in enumerate(skeleton.parents):
-        align[j] = np.eye(3) if p < 0 else align[p]
+        if p >= 0:
+            align[j] = align[p]
+        else:
+            align[j] = _root_alignment(skeleton, src, rest_pos) if choice.from_motion else np.eye(3)
         b = src[j]
         if b < 0 or bone_len[j] < MIN_DIRECTION_LENGTH:
             continue

@@ -65,12 +65,14 @@ def test_skin_points_equal_the_deformer_bit_for_bit(john, stage):
     from sim.articulated import articulated_from_fitted
     from sim.deformer import Deformer
     from sim.drive import drive
+    from sim.grounding import ground_motion
     from sim.retarget import retarget
 
     model, _ = john
     path, _ = stage
     art = articulated_from_fitted(model)
     moved = retarget(read_bvh(WALK), model.skeleton).slice(1, 25)
+    moved, _, _ = ground_motion(moved, model.skin_vertices, model.lbs_indices, model.lbs_weights)
     rot, trans = segment_motion(drive(art, moved), art.rest_rotations, model.joint_heads)
     deformer = Deformer(model)
     expected = {}
