@@ -40,6 +40,10 @@ Normals of the skin (`normals=`): None (default) authors none and sets
 normals; as much data again as the points); "static" authors the rest-pose normals once (right
 only near the rest pose, for tools that need normals when file size matters). Muscles and bones
 never carry normals.
+
+Layers (`layers=`): any subset of `LAYERS` ("skin", "muscles", "bones", "skeleton"; default
+all); the others are not authored at all. `layer_bytes` counts the time-sampled data written for
+each (points, extents, transforms; uncompressed, what dominates the file).
 """
 
 from __future__ import annotations
@@ -71,6 +75,8 @@ if TYPE_CHECKING:
 #: also appends a new copy of the small structural sections, ~1.5 % of the file for 1,000 frames).
 DEFAULT_FLUSH_BYTES = 16 * 2**20
 NORMAL_MODES = (None, "static", "per_frame")
+#: What a stage can hold; `layers=` picks a subset (default all).
+LAYERS = ("skin", "muscles", "bones", "skeleton")
 _SUFFIXES = (".usdc", ".usd", ".usda")
 #: Rotation matrices further than this from orthonormal are refused (no scaled joints).
 _ORTHO_TOL = 1e-4
@@ -198,6 +204,7 @@ class UsdAnimationWriter:
         normals: None, "static" or "per_frame" (module docstring).
         flush_bytes: save the layer when this many bytes of samples are pending; None: only at
             the end (memory then grows with the clip).
+        layers: the parts to write, a non-empty subset of `LAYERS` (module docstring).
 
     Raises:
         InputError: bad path (suffix, a directory, an unwritable or impossible folder) or fps.
@@ -214,8 +221,18 @@ class UsdAnimationWriter:
         usda: bool | None = None,
         normals: str | None = None,
         flush_bytes: int | None = DEFAULT_FLUSH_BYTES,
+        layers: tuple[str, ...] | list[str] = LAYERS,
     ) -> None:
         from pxr import Sdf
+
+        layers = tuple(layers)
+        unknown = [x for x in layers if x not in LAYERS]
+        if unknown or not layers:
+            raise InputError(
+                f"layers: expected some of {', '.join(LAYERS)}, got {', '.join(layers) or 'none'}"
+            )
+        self.layers = tuple(x for x in LAYERS if x in layers)
+        self.layer_bytes = dict.fromkeys(self.layers, 0)
 
         self.path = Path(path)
         suffix = self.path.suffix.lower()
@@ -241,6 +258,7 @@ class UsdAnimationWriter:
         self.flush_bytes = flush_bytes
         self.frames_written = 0
         self.pending_bytes = 0
+        self._saved_bytes = 0
         self.saves = 0
         self.seconds = 0.0
         self._closed = False
@@ -299,6 +317,7 @@ class UsdAnimationWriter:
             "start_frame": self.start_frame,
             "frames": frames,
             "normals": self.normals or "none",
+            "layers": list(self.layers),
             "muscle_slices": st.n_slices,
             "muscle_ring_points": st.n_around,
             "frame": "Z up, faces -Y, subject's left +X, metres",
@@ -340,17 +359,21 @@ class UsdAnimationWriter:
 
         # Skin.
         self._normals = (
-            VertexNormals(st.skin_faces, len(st.skin_rest_points)) if self.normals else None
+            VertexNormals(st.skin_faces, len(st.skin_rest_points))
+            if self.normals and "skin" in self.layers
+            else None
         )
-        rest_n = self._normals(st.skin_rest_points) if self._normals else None
-        skin = mesh("/Body/Skin", st.skin_rest_points, st.skin_faces, SKIN_COLOR, rest_n)
-        paths.skin_points = skin.GetPointsAttr().GetPath()
-        paths.skin_extent = skin.GetExtentAttr().GetPath()
-        if self.normals == "per_frame":
-            paths.skin_normals = skin.GetNormalsAttr().GetPath()
+        if "skin" in self.layers:
+            rest_n = self._normals(st.skin_rest_points) if self._normals else None
+            skin = mesh("/Body/Skin", st.skin_rest_points, st.skin_faces, SKIN_COLOR, rest_n)
+            paths.skin_points = skin.GetPointsAttr().GetPath()
+            paths.skin_extent = skin.GetExtentAttr().GetPath()
+            if self.normals == "per_frame":
+                paths.skin_normals = skin.GetNormalsAttr().GetPath()
 
         # Muscles: one mesh per group, its muscles in model order.
-        UsdGeom.Xform.Define(stage, "/Body/Muscles")
+        if "muscles" in self.layers:
+            UsdGeom.Xform.Define(stage, "/Body/Muscles")
         groups = sorted(set(st.muscle_groups))
         group_of = np.array([groups.index(g) for g in st.muscle_groups], dtype=np.intp)
         order = np.argsort(group_of, kind="stable")
@@ -362,7 +385,7 @@ class UsdAnimationWriter:
         taken: set[str] = set()
         rest = st.muscle_rest_points[self._muscle_gather]
         nf = len(st.muscle_faces)
-        for g, group in enumerate(groups):
+        for g, group in enumerate(groups if "muscles" in self.layers else ()):
             members = order[group_of[order] == g]
             k = len(members)
             faces = (st.muscle_faces[None] + (p * np.arange(k))[:, None, None]).reshape(-1, 3)
@@ -388,11 +411,13 @@ class UsdAnimationWriter:
             UsdGeom.Subset.SetFamilyType(gm, "muscle", UsdGeom.Tokens.partition)
 
         # Bones: per segment an Xform in world coordinates, its bones in segment-local ones.
-        UsdGeom.Xform.Define(stage, "/Body/Bones")
+        if "bones" in self.layers:
+            UsdGeom.Xform.Define(stage, "/Body/Bones")
         rest_usd = _usd_matrices(st.rest_xforms)
         segment_names: set[str] = set()
         joint_ids = [_identifier(n, segment_names) for n in st.joint_names]
-        for j in sorted(set(st.bone_segments.tolist())):
+        segments = sorted(set(st.bone_segments.tolist())) if "bones" in self.layers else []
+        for j in segments:
             seg = UsdGeom.Xform.Define(stage, f"/Body/Bones/{joint_ids[j]}")
             _named(seg.GetPrim(), st.joint_names[j])
             op = seg.AddTransformOp()
@@ -410,8 +435,15 @@ class UsdAnimationWriter:
                 )
                 _named(bm.GetPrim(), st.bone_names[b])
         self._bone_segments = np.array(paths.bone_segments, dtype=np.intp)
+        if "skeleton" in self.layers:
+            self._author_skeleton(stage, paths, joint_ids, rest_usd)
+        return paths
 
-        # Skeleton and its animation.
+    def _author_skeleton(self, stage, paths: _Paths, joint_ids: list[str], rest_usd) -> None:
+        """The UsdSkel Skeleton (rest and bind transforms) and its SkelAnimation."""
+        from pxr import UsdSkel, Vt
+
+        st = self.static
         joint_paths: list[str] = []
         for j, name in enumerate(joint_ids):
             par = int(st.joint_parents[j])
@@ -441,7 +473,6 @@ class UsdAnimationWriter:
         binding.CreateAnimationSourceRel().SetTargets([anim.GetPath()])
         paths.anim_translations = anim.GetTranslationsAttr().GetPath()
         paths.anim_rotations = anim.GetRotationsAttr().GetPath()
-        return paths
 
     @staticmethod
     def _extent(points: np.ndarray) -> np.ndarray:
@@ -573,13 +604,14 @@ class UsdAnimationWriter:
         skin = self._points("skin_points", skin_points, len(st.skin_rest_points))
         skin_extent = self._extent(skin)
         self._finite("skin_points", skin_extent)
-        muscles = self._muscles(muscle_points, muscle_slices)
         offs = self._group_point_offsets
-        cols = np.ascontiguousarray(muscles.T)
-        lo = np.minimum.reduceat(cols, offs[:-1], axis=1).T
-        hi = np.maximum.reduceat(cols, offs[:-1], axis=1).T
-        self._finite("muscle points", lo)
-        self._finite("muscle points", hi)
+        if "muscles" in self.layers:
+            muscles = self._muscles(muscle_points, muscle_slices)
+            cols = np.ascontiguousarray(muscles.T)
+            lo = np.minimum.reduceat(cols, offs[:-1], axis=1).T
+            hi = np.maximum.reduceat(cols, offs[:-1], axis=1).T
+            self._finite("muscle points", lo)
+            self._finite("muscle points", hi)
         seg = self._segment_xforms(segment_xforms, segment_positions, segment_quats_xyzw)
         joints = seg
         if joint_xforms is not None:
@@ -593,26 +625,35 @@ class UsdAnimationWriter:
         bones = _usd_matrices(seg[self._bone_segments]) if len(self._bone_segments) else []
 
         p, layer, tc = self._paths, self._layer, float(frame_index)
+        sizes = self.layer_bytes
         with Sdf.ChangeBlock():
-            layer.SetTimeSample(p.skin_points, tc, Vt.Vec3fArray.FromNumpy(skin))
-            layer.SetTimeSample(p.skin_extent, tc, Vt.Vec3fArray.FromNumpy(skin_extent))
+            if p.skin_points is not None:
+                layer.SetTimeSample(p.skin_points, tc, Vt.Vec3fArray.FromNumpy(skin))
+                layer.SetTimeSample(p.skin_extent, tc, Vt.Vec3fArray.FromNumpy(skin_extent))
+                sizes["skin"] += skin.nbytes + skin_extent.nbytes
             if p.skin_normals is not None:
                 normals = self._normals(skin)
                 layer.SetTimeSample(p.skin_normals, tc, Vt.Vec3fArray.FromNumpy(normals))
+                sizes["skin"] += skin.nbytes
             for g, (pp, ep) in enumerate(zip(p.group_points, p.group_extent, strict=True)):
                 layer.SetTimeSample(pp, tc, Vt.Vec3fArray.FromNumpy(muscles[offs[g] : offs[g + 1]]))
                 layer.SetTimeSample(ep, tc, Vt.Vec3fArray.FromNumpy(np.stack([lo[g], hi[g]])))
+            if "muscles" in sizes:
+                sizes["muscles"] += muscles.nbytes + 24 * len(p.group_points)
             for i, path in enumerate(p.bone_xforms):
                 layer.SetTimeSample(path, tc, bones[i])
-            layer.SetTimeSample(
-                p.anim_translations, tc, Vt.Vec3fArray.FromNumpy(local_t.astype(np.float32))
-            )
-            layer.SetTimeSample(
-                p.anim_rotations, tc, Vt.QuatfArray.FromNumpy(local_q.astype(np.float32))
-            )
+            if "bones" in sizes:
+                sizes["bones"] += 128 * len(p.bone_xforms)
+            if p.anim_translations is not None:
+                layer.SetTimeSample(
+                    p.anim_translations, tc, Vt.Vec3fArray.FromNumpy(local_t.astype(np.float32))
+                )
+                layer.SetTimeSample(
+                    p.anim_rotations, tc, Vt.QuatfArray.FromNumpy(local_q.astype(np.float32))
+                )
+                sizes["skeleton"] += 28 * st.n_joints
         self.frames_written += 1
-        self.pending_bytes += skin.nbytes * (2 if p.skin_normals is not None else 1)
-        self.pending_bytes += muscles.nbytes + 128 * st.n_joints
+        self.pending_bytes = sum(sizes.values()) - self._saved_bytes
         if self.flush_bytes is not None and self.pending_bytes >= self.flush_bytes:
             self._save()
         self.seconds += time.perf_counter() - t0
@@ -621,6 +662,7 @@ class UsdAnimationWriter:
         self._layer.Save()
         self.saves += 1
         self.pending_bytes = 0
+        self._saved_bytes = sum(self.layer_bytes.values())
 
     # -- finishing -------------------------------------------------------------------------------
 
@@ -682,4 +724,5 @@ class UsdAnimationWriter:
             "seconds": self.seconds,
             "saves": self.saves,
             "bytes": size,
+            "layer_bytes": dict(self.layer_bytes),
         }

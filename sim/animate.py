@@ -33,6 +33,8 @@ class AnimationResult:
     metrics: dict[str, float] = field(default_factory=dict)
     floor: dict = field(default_factory=dict)
     rest: str = ""
+    clip_fps: float = 0.0
+    layer_bytes: dict[str, int] = field(default_factory=dict)
 
     @property
     def ms_per_frame(self) -> float:
@@ -146,6 +148,8 @@ def animate(
     sim_params=None,
     mapping=None,
     rest_frame="auto",
+    fps: float | None = None,
+    layers: tuple[str, ...] | None = None,
     metadata: dict | None = None,
     progress: Callable[[int, int], None] | None = None,
     normals: str | None = None,
@@ -153,10 +157,13 @@ def animate(
 ) -> AnimationResult:
     """Play the BVH clip `motion_path` on the fitted `model` and write the USD stage `output`
     (.usdc or .usda). `frames` is 'A:B' in clip frames; `rest_frame`: "auto", None (zero
-    rotations) or a frame (`sim.retarget.retarget`); `progress(done, total)` per frame;
+    rotations) or a frame (`sim.retarget.retarget`); `fps`: resample the clip to this rate
+    before the drive (`RetargetedMotion.resample`; None keeps the clip's; the stage's frames then
+    count at that rate, from `frames`' start time); `layers`: the stage's parts (default all,
+    `exports.usd_writer.LAYERS`); `progress(done, total)` per frame;
     `normals`: None (viewers compute them), "static" or "per_frame" (see exports.usd_writer)."""
     from exports.usd_static import StageStatic
-    from exports.usd_writer import UsdAnimationWriter
+    from exports.usd_writer import LAYERS, UsdAnimationWriter
     from scenes.bvh import read_bvh
     from sim.api import drive_clip, resolve_frames
     from sim.deformer import Deformer, SimParams
@@ -177,7 +184,11 @@ def animate(
 
     whole = retarget(read_bvh(motion_path), model.skeleton, mapping, rest_frame=rest_frame)
     a, b = resolve_frames(whole, frames)  # from frame 1 when frame 0 is the file's rest pose
-    driven = drive_clip(model, whole.slice(a, b), mode, first_frame=a)
+    moved, first = whole.slice(a, b), a
+    if fps is not None:
+        first = round(a * whole.frame_time * fps)
+        moved = moved.resample(fps)
+    driven = drive_clip(model, moved, mode, first_frame=first)
     lap("drive")
 
     deformer = Deformer(model, params, device=device)
@@ -187,27 +198,34 @@ def animate(
         "anatomorph": _version(),
         "motion": str(motion_path),
         "frames": f"{a}:{b}",
+        "clip_fps": whole.fps,
         "mode": mode,
         "rest_pose": whole.rest_how,
         "model": model.name,
         "sim_params": asdict(params),
         **(metadata or {}),
     }
-    count = b - a
+    count = moved.n_frames
     running = _RunningMetrics(np.asarray(model.skin_vertices, np.float64), model.skin_faces)
     fps = driven.fps
     floor = FloorStats(fps)
     with UsdAnimationWriter(
-        output, fps=fps, static=static, start_frame=a, metadata=info, normals=normals
+        output,
+        fps=fps,
+        static=static,
+        start_frame=first,
+        metadata=info,
+        normals=normals,
+        layers=layers or LAYERS,
     ) as writer:
         for i in range(count):
             state = deformer.step(driven.rotations[i], driven.translations[i])
-            check_frame(state, a + i, model)
+            check_frame(state, first + i, model)
             lap("deform")
             running.add(state.skin_points)
             floor.add(state.skin_points, driven.support is None or bool(driven.support[i]))
             lap("metrics")
-            write_state(writer, static, a + i, state)
+            write_state(writer, static, first + i, state)
             lap("write")
             if progress:
                 progress(i + 1, count)
@@ -216,7 +234,7 @@ def animate(
     return AnimationResult(
         output=str(output),
         frames=count,
-        first_frame=a,
+        first_frame=first,
         fps=fps,
         mode=mode,
         seconds={k: round(v, 4) for k, v in seconds.items()},
@@ -225,6 +243,8 @@ def animate(
         metrics=running.result(),
         floor={**driven.grounding, **floor.result()},
         rest=whole.rest_how,
+        clip_fps=whole.fps,
+        layer_bytes=dict(writer.layer_bytes),
     )
 
 

@@ -146,6 +146,18 @@ def build_parser() -> argparse.ArgumentParser:
         "number",
     )
     p.add_argument(
+        "--fps",
+        type=float,
+        help="resample the clip to this frame rate before the drive (rotations by slerp, "
+        "positions linearly), e.g. 24, 25, 30 or 60 for a DCC's scene rate (default: the clip's)",
+    )
+    p.add_argument(
+        "--layers",
+        default="skin,muscles,bones,skeleton",
+        help="comma-separated parts of the stage to write: skin, muscles, bones, skeleton "
+        "(default: all)",
+    )
+    p.add_argument(
         "--normals",
         choices=["none", "static", "per_frame"],
         default="none",

@@ -268,6 +268,39 @@ class RetargetedMotion:
             _positions=None if self._positions is None else self._positions[a:b],
         )
 
+    def resample(self, fps: float) -> RetargetedMotion:
+        """The motion at `fps` frames per second over the same time span: frame k at time
+        k / fps from this motion's first frame, rotations by slerp and root positions linearly
+        between the two nearest frames (the last frame at or before the clip's end).
+
+        Raises InputError for a rate that is not a positive number.
+        """
+        from scipy.spatial.transform import Rotation
+
+        from sim.drive import _sample
+
+        if not (isinstance(fps, int | float) and np.isfinite(fps) and fps > 0):
+            raise InputError(f"fps: expected a positive number of frames per second, got {fps!r}")
+        span = (self.n_frames - 1) * self.frame_time
+        count = int(np.floor(span * fps + 1e-6)) + 1
+        u = np.arange(count) / fps / self.frame_time
+        frames, joints = self.deltas.shape[:2]
+        quats = Rotation.from_matrix(self.deltas.reshape(-1, 3, 3)).as_quat()
+        root, q = _sample(
+            np.repeat(self.root_positions[:, None], joints, axis=1),
+            quats.reshape(frames, joints, 4),
+            u,
+        )
+        deltas = Rotation.from_quat(q.reshape(-1, 4)).as_matrix().reshape(count, joints, 3, 3)
+        return dataclasses.replace(
+            self,
+            deltas=deltas,
+            root_positions=root[:, 0],
+            frame_time=1.0 / float(fps),
+            lead_in=0,
+            _positions=None,
+        )
+
     def body_rotations(self, rest_rotations: np.ndarray) -> np.ndarray:
         """(F, J, 3, 3) world orientation of body frames whose rest orientations are given."""
         return self.deltas @ rest_rotations

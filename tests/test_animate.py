@@ -41,6 +41,30 @@ def test_stage_has_the_clips_frames_and_time_codes(stage):
     assert points.GetTimeSamples() == [float(f) for f in range(1, 25)]
 
 
+def test_resampled_stage_has_the_new_rate(john, tmp_path):
+    """--fps 30 from the 120 fps walk: frames 1..24 of the clip (0.2 s) become 6 frames at
+    30 fps, time codes from 0 (the clip's 1/120 s, rounded); only the asked layers exist."""
+    from pxr import Usd
+
+    model, _ = john
+    out = tmp_path / "walk30.usdc"
+    result = animate(model, WALK, out, frames="1:25", fps=30, layers=("skin", "skeleton"))
+    st = Usd.Stage.Open(str(out))
+    assert result.fps == 30 and result.clip_fps == pytest.approx(120.0, rel=1e-4)
+    assert st.GetTimeCodesPerSecond() == 30 and st.GetFramesPerSecond() == 30
+    assert result.frames == 6 and result.first_frame == 0
+    assert (st.GetStartTimeCode(), st.GetEndTimeCode()) == (0, 5)
+    points = st.GetPrimAtPath("/Body/Skin").GetAttribute("points")
+    assert points.GetTimeSamples() == [float(f) for f in range(6)]
+    assert st.GetPrimAtPath("/Body/Skeleton").IsValid()
+    assert not st.GetPrimAtPath("/Body/Muscles").IsValid()
+    assert not st.GetPrimAtPath("/Body/Bones").IsValid()
+    assert set(result.layer_bytes) == {"skin", "skeleton"}
+    assert result.layer_bytes["skin"] > 100 * result.layer_bytes["skeleton"] > 0
+    layout = st.GetRootLayer().customLayerData["anatomorph"]
+    assert list(layout["layers"]) == ["skin", "skeleton"] and layout["fps"] == 30
+
+
 def test_summary_metrics_agree_with_sim_metrics(john, stage):
     from pxr import Usd
 
@@ -135,6 +159,9 @@ def _animate_cli(*args):
         (["FIT", "--motion", WALK, "--frames", "300:400"], ["--frames", "0..316"]),
         (["FIT", "--motion", WALK, "--set", "stiffness=2"], ["unknown parameter"]),
         (["FIT", "--motion", WALK, "--set", "iterations=-1"], ["iterations"]),
+        (["FIT", "--motion", WALK, "--fps", "0"], ["--fps"]),
+        (["FIT", "--motion", WALK, "--layers", "skin,hair"], ["--layers", "muscles"]),
+        (["FIT", "--motion", WALK, "--rest-frame", "first"], ["--rest-frame", "auto"]),
     ],
 )
 def test_bad_input_gives_one_error_line(john, tmp_path, args, words):

@@ -134,3 +134,28 @@ def test_converter_command_line(tmp_path):
     assert read_bvh(out).joint_names[0] == "Reference"
     assert '"Reference": null' in mapping.read_text()
     assert main([str(tmp_path / "missing.bvh"), str(out)]) == 2
+
+
+def test_resampling_slerps_rotations_and_lerps_positions(skeleton):
+    """120 -> 30 fps lands on every 4th frame (the CMU rate is 120.0005 fps: within 1e-3);
+    halfway between two frames the rotation is the slerp midpoint and the root the mean."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    from scenes.errors import InputError
+
+    moved = retarget(read_bvh(WALK), skeleton).slice(1)
+    at30 = moved.resample(30)
+    assert at30.fps == 30 and at30.n_frames == 79 and at30.lead_in == 0
+    np.testing.assert_allclose(at30.deltas, moved.deltas[: 4 * 79 : 4], atol=1e-3)
+    np.testing.assert_allclose(at30.root_positions, moved.root_positions[: 4 * 79 : 4], atol=1e-3)
+    double = moved.resample(2 * moved.fps)
+    assert double.n_frames == 2 * moved.n_frames - 1
+    j = skeleton.index("LeftForeArm")
+    pair = Rotation.from_matrix(moved.deltas[10:12, j])
+    mid = Slerp([0.0, 1.0], pair)([0.5]).as_matrix()[0]
+    np.testing.assert_allclose(double.deltas[21, j], mid, atol=1e-9)
+    np.testing.assert_allclose(
+        double.root_positions[21], moved.root_positions[10:12].mean(axis=0), atol=1e-12
+    )
+    with pytest.raises(InputError, match="fps"):
+        moved.resample(0)

@@ -75,6 +75,8 @@ def run(args: argparse.Namespace) -> int:
         sim_params=params,
         mapping=args.mapping,
         rest_frame=parse_rest_frame(args.rest_frame),
+        fps=parse_fps(args.fps),
+        layers=parse_layers(args.layers),
         metadata={"fit": args.model, "fit_source": how},
         progress=progress,
         normals=None if args.normals == "none" else args.normals,
@@ -82,10 +84,15 @@ def run(args: argparse.Namespace) -> int:
     bar.close()
     wall = time.perf_counter() - start
     s = result.seconds
+    rate = f"{result.fps:.4g} fps"
+    if abs(result.fps - result.clip_fps) > 0.01:
+        rate += f" (resampled from the clip's {result.clip_fps:.4g})"
     print(
         f"wrote {output} ({result.file_mb:.1f} MB): {result.frames} frames from frame "
-        f"{result.first_frame} at {result.fps:.0f} fps, mode {result.mode}"
+        f"{result.first_frame} at {rate}, mode {result.mode}"
     )
+    sizes = ", ".join(f"{k} {v / 1e6:.1f} MB" for k, v in result.layer_bytes.items())
+    print(f"layers (time-sampled data): {sizes}")
     print(f"rest pose: {result.rest}")
     print(
         f"model {model.name} ({how}, {fit_seconds:.2f} s); drive {s.get('drive', 0):.2f} s, "
@@ -120,6 +127,28 @@ def run(args: argparse.Namespace) -> int:
         "Omniverse: open the file"
     )
     return 0
+
+
+def parse_fps(value):
+    """--fps: None or a positive rate; InputError otherwise."""
+    if value is None:
+        return None
+    if not (value > 0 and value < 1e4):
+        raise InputError(f"--fps {value:g}: expected a positive frame rate such as 24, 30 or 60")
+    return float(value)
+
+
+def parse_layers(text: str) -> tuple[str, ...]:
+    """--layers "skin,muscles,...": the names, checked; InputError otherwise."""
+    from exports.usd_writer import LAYERS
+
+    names = tuple(x.strip() for x in str(text).split(",") if x.strip())
+    bad = [x for x in names if x not in LAYERS]
+    if bad or not names:
+        raise InputError(
+            f"--layers {text!r}: expected a comma-separated list of {', '.join(LAYERS)}"
+        )
+    return names
 
 
 def parse_rest_frame(text: str):
