@@ -186,6 +186,8 @@ class StageStatic:
         muscle_rest_points (M (S n + 2), 3) float32: the fitted muscles' mesh points.
         site_offsets (M+1,) int64: muscle m's action-line sites are sites[o[m]:o[m+1]] (for
             `muscle_ends`).
+        skin_surface: `scenes.surface.Surface`, the skin as given (polygons, UVs, texture,
+            subdivision) shown in the stage instead of `skin_faces`; None: the triangles.
     """
 
     name: str
@@ -207,6 +209,7 @@ class StageStatic:
     muscle_faces: np.ndarray
     muscle_rest_points: np.ndarray
     site_offsets: np.ndarray
+    skin_surface: object = None
 
     @classmethod
     def from_fitted(
@@ -271,6 +274,7 @@ class StageStatic:
                 n_around,
             ),
             site_offsets=ends,
+            skin_surface=getattr(model, "surface", None),
         )
 
     @property

@@ -34,6 +34,12 @@ killed process can leave a hidden `.NAME.*.tmp.usdc` behind). `.usda` output is 
 temporary `.usdc` the same way and exported as text at the end (text is ~10x slower and ~3x
 larger; for small clips and debugging).
 
+The skin shows the surface as given where the fit carries it (`StageStatic.skin_surface`): the
+input's polygons (quads stay quads; the simulation's triangles are only inside), its UVs as the
+face-varying `primvars:st` (texCoord2f), its subdivision scheme (Catmull-Clark for the
+MakeHuman bodies, none for a user's mesh), and where the input names a texture a
+UsdPreviewSurface material /Body/Looks/Skin reading it through `st`, bound to the skin.
+
 Normals of the skin (`normals=`): None (default) authors none and sets
 `subdivisionScheme = "none"`, so viewers compute smooth normals from each frame's points;
 "per_frame" writes area-weighted vertex normals every frame (for tools that need authored
@@ -370,6 +376,8 @@ class UsdAnimationWriter:
             paths.skin_extent = skin.GetExtentAttr().GetPath()
             if self.normals == "per_frame":
                 paths.skin_normals = skin.GetNormalsAttr().GetPath()
+            if st.skin_surface is not None:
+                self._author_surface(stage, skin, st.skin_surface)
 
         # Muscles: one mesh per group, its muscles in model order.
         if "muscles" in self.layers:
@@ -438,6 +446,40 @@ class UsdAnimationWriter:
         if "skeleton" in self.layers:
             self._author_skeleton(stage, paths, joint_ids, rest_usd)
         return paths
+
+    def _author_surface(self, stage, skin, surface) -> None:
+        """The skin's polygons, UVs, subdivision scheme and textured material as given."""
+        from pxr import Sdf, UsdGeom, UsdShade, Vt
+
+        skin.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(surface.face_counts))
+        skin.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(surface.face_indices))
+        # Authored normals only mean something without subdivision.
+        scheme = surface.subdivision if self.normals is None else "none"
+        skin.GetSubdivisionSchemeAttr().Set(scheme)
+        if surface.uvs is not None:
+            st = UsdGeom.PrimvarsAPI(skin.GetPrim()).CreatePrimvar(
+                "st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.faceVarying
+            )
+            st.Set(Vt.Vec2fArray.FromNumpy(np.ascontiguousarray(surface.uvs, np.float32)))
+        if surface.texture is None or surface.uvs is None:
+            return
+        material = UsdShade.Material.Define(stage, "/Body/Looks/Skin")
+        shader = UsdShade.Shader.Define(stage, "/Body/Looks/Skin/Surface")
+        shader.CreateIdAttr("UsdPreviewSurface")
+        shader.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(0.6)
+        reader = UsdShade.Shader.Define(stage, "/Body/Looks/Skin/st")
+        reader.CreateIdAttr("UsdPrimvarReader_float2")
+        reader.CreateInput("varname", Sdf.ValueTypeNames.String).Set("st")
+        texture = UsdShade.Shader.Define(stage, "/Body/Looks/Skin/Texture")
+        texture.CreateIdAttr("UsdUVTexture")
+        texture.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath(surface.texture))
+        texture.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(
+            reader.ConnectableAPI(), "result"
+        )
+        rgb = texture.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
+        shader.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(rgb)
+        material.CreateSurfaceOutput().ConnectToSource(shader.ConnectableAPI(), "surface")
+        UsdShade.MaterialBindingAPI.Apply(skin.GetPrim()).Bind(material)
 
     def _author_skeleton(self, stage, paths: _Paths, joint_ids: list[str], rest_usd) -> None:
         """The UsdSkel Skeleton (rest and bind transforms) and its SkelAnimation."""

@@ -317,6 +317,7 @@ def fit_body(
         map_axial_scale=maps.axial_scale,
         map_cross_scale=maps.cross_scale,
         metadata=metadata,
+        surface=getattr(body, "surface", None),
     )
     stage("anchor")
     anchors = compute_anchors(model, params.anchoring, device=device)

@@ -82,6 +82,8 @@ class FittedModel:
         metadata: JSON-ready dict: fit parameters, criteria, timings, limit names, versions.
         anchors: `fitting.anchoring.Anchors` (skin anchoring and springs, §5), or None for a
             model built by hand; saved as the `anchor_*` arrays.
+        surface: `scenes.surface.Surface`, the skin as given (polygons, UVs, texture) that the
+            stage shows, or None (the triangles `skin_faces`); saved as the `surface_*` arrays.
     """
 
     name: str
@@ -121,6 +123,7 @@ class FittedModel:
     map_cross_scale: np.ndarray
     metadata: dict[str, Any] = field(default_factory=dict)
     anchors: Any = None
+    surface: Any = None
 
     @property
     def skeleton(self) -> Skeleton:
@@ -157,6 +160,8 @@ class FittedModel:
         arrays = {f: getattr(self, f) for f in _ARRAY_FIELDS}
         if self.anchors is not None:
             arrays.update(self.anchors.to_arrays())
+        if self.surface is not None:
+            arrays.update(self.surface.to_arrays())
         return save_container(
             path, format_name=FORMAT_NAME, version=FORMAT_VERSION, metadata=header, arrays=arrays
         )
@@ -182,11 +187,14 @@ def load_fitted_model(path: str | os.PathLike) -> FittedModel:
         from fitting.anchoring import Anchors
 
         anchors = Anchors.from_arrays(arrays)
+    from scenes.surface import Surface
+
     return FittedModel(
         name=header["name"],
         source=header["source"],
         metadata=header["metadata"],
         anchors=anchors,
+        surface=Surface.from_arrays(arrays),
         **tuples,
         **{f: arrays[f] for f in _ARRAY_FIELDS},
     )

@@ -51,6 +51,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -106,6 +107,8 @@ class Body:
             which the fit uses to place finger and toe bones; empty for user skins.
         lbs_painted: the LBS weights were painted by an artist (MakeHuman's cmu_mb weights),
             not the `nearest_bone_weights` fallback of user skins.
+        surface: the skin as given (`scenes.surface.Surface`: polygons, UVs, texture), whose
+            triangulation is `faces`; None where only triangles are known.
     """
 
     name: str
@@ -118,6 +121,7 @@ class Body:
     source: str = ""
     landmarks: dict[str, np.ndarray] = field(default_factory=dict)
     lbs_painted: bool = True
+    surface: Any = None
 
     def __post_init__(self) -> None:
         v, f = self.vertices, self.faces
@@ -201,7 +205,18 @@ def body_from_macros(macros: Mapping[str, float] | None = None, name: str = "cus
         for group, rows in asset.joint_groups.items()
     }
     _readonly(*landmarks.values())
-    return Body(name, vertices, faces, skeleton, indices, weights, resolved, source, landmarks)
+    return Body(
+        name,
+        vertices,
+        faces,
+        skeleton,
+        indices,
+        weights,
+        resolved,
+        source,
+        landmarks,
+        surface=mh.body_surface(asset),
+    )
 
 
 @functools.lru_cache(maxsize=len(BUILTIN_BODIES))
@@ -513,14 +528,27 @@ def load_user_body(
 
     mesh_path, skeleton_json_path = Path(mesh_path), Path(skeleton_json_path)
     spec = read_skeleton_json(skeleton_json_path)
-    vertices, faces = _load_mesh(mesh_path)
+    surface = None
+    if mesh_path.suffix.lower() == ".obj" and mesh_path.is_file():
+        from scenes.surface import read_obj
+
+        vertices, surface = read_obj(mesh_path)
+        faces = surface.triangles()
+    else:
+        vertices, faces = _load_mesh(mesh_path)
     if len(vertices) == 0 or len(faces) == 0:
         raise SkinError(
             f"{mesh_path}: the mesh is empty ({len(vertices)} vertices, {len(faces)} faces)"
         )
+    count = len(vertices)
     vertices, faces = weld_exact_duplicates(vertices, faces)
+    if len(vertices) != count:
+        surface = None  # welded: the given polygons no longer index these vertices
     vertices = _to_canonical(vertices, spec["unit_m"], spec["up"])
-    faces = check_skin(vertices, faces, str(mesh_path))
+    checked = check_skin(vertices, faces, str(mesh_path))
+    if surface is not None and not np.array_equal(checked, faces):
+        surface = surface.reversed()  # wound inward in the file: turned outward
+    faces = checked
     heads = _to_canonical(spec["heads"], spec["unit_m"], spec["up"])
     given = _to_canonical(spec["tails"], spec["unit_m"], spec["up"])
     tails = np.where(np.isnan(given), default_tails(heads), given)
@@ -550,4 +578,5 @@ def load_user_body(
         macros={},
         source=str(mesh_path),
         landmarks=landmarks,
+        surface=surface,
     )

@@ -16,6 +16,9 @@ What is converted (all under `anny/data/mpfb2/` in the wheel; see MAKEHUMAN_LICE
   the body vertices in ascending original order. The 13,378 body quads (a b c d) become the
   triangles (a b c), (a c d), interleaved: triangle 2q and 2q+1 come from quad q. The body is
   checked to be watertight, consistently wound and outward facing.
+- the body quads' texture coordinates (`vt`): the ones they use, in order of first use, as
+  int32 in units of 1e-6 (base.obj has 6 decimals, so exact), and per quad corner its
+  coordinate's index (`quad_uvs`, (Q, 4), corners in the quad's order a b c d).
 - `rigs/standard/rig.cmu_mb.json`: heads/tails as lists of kept-vertex indices whose mean is
   the point (CUBE: the cube's 8 vertices; MEAN: the listed vertices), parents, rolls and the
   rig's `default_position`s. `LeftHandFinger1`/`RightHandFinger1` are renamed
@@ -101,16 +104,28 @@ def _decimal_ints(text_values: np.ndarray, scale: int, what: str) -> np.ndarray:
 
 def parse_base_obj(text: str) -> tuple[np.ndarray, np.ndarray]:
     """Vertices (N, 3) int64 in 1e-4 dm and faces (Q, 4) int64 (0-based) of base.obj."""
+    vertices, faces, _, _ = parse_base_obj_uv(text)
+    return vertices, faces
+
+
+def parse_base_obj_uv(text: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """`parse_base_obj` plus the texture coordinates: (T, 2) int64 in 1e-6 and the (Q, 4)
+    int64 texture-coordinate index of each face corner (0-based)."""
     vert_rows = re.findall(r"^v +(\S+) +(\S+) +(\S+)", text, flags=re.MULTILINE)
+    uv_rows = re.findall(r"^vt +(\S+) +(\S+)", text, flags=re.MULTILINE)
     face_lines = re.findall(r"^f +(.*)$", text, flags=re.MULTILINE)
-    faces = []
+    faces, face_uvs = [], []
     for line in face_lines:
-        corners = [int(tok.split("/")[0]) - 1 for tok in line.split()]
-        if len(corners) != 4:
-            raise ConversionError(f"base.obj: expected quads, found a face with {len(corners)}")
-        faces.append(corners)
+        tokens = [tok.split("/") for tok in line.split()]
+        if len(tokens) != 4:
+            raise ConversionError(f"base.obj: expected quads, found a face with {len(tokens)}")
+        if any(len(t) < 2 or not t[1] for t in tokens):
+            raise ConversionError(f"base.obj: a face without texture coordinates: {line!r}")
+        faces.append([int(t[0]) - 1 for t in tokens])
+        face_uvs.append([int(t[1]) - 1 for t in tokens])
     vertices = _decimal_ints(np.array(vert_rows, dtype=np.float64), 10_000, "base.obj")
-    return vertices, np.array(faces, dtype=np.int64)
+    uvs = _decimal_ints(np.array(uv_rows, dtype=np.float64), 1_000_000, "base.obj vt")
+    return vertices, np.array(faces, dtype=np.int64), uvs, np.array(face_uvs, dtype=np.int64)
 
 
 def triangulate_quads(quads: np.ndarray) -> np.ndarray:
@@ -170,8 +185,16 @@ def build_arrays(wheel_path: Path) -> dict[str, np.ndarray]:
     sha256 = hashlib.sha256(wheel_path.read_bytes()).hexdigest()
 
     # Mesh: body vertices, then joint cubes.
-    all_vertices, quads = parse_base_obj(wheel.text("3dobjs/base.obj"))
-    body_quads = quads[np.all(quads < BODY_VERTEX_COUNT, axis=1)]
+    all_vertices, quads, all_uvs, quad_uvs = parse_base_obj_uv(wheel.text("3dobjs/base.obj"))
+    is_body = np.all(quads < BODY_VERTEX_COUNT, axis=1)
+    body_quads = quads[is_body]
+    # The body's texture coordinates, renumbered in order of first use.
+    used_uv, uv_first = np.unique(quad_uvs[is_body].ravel(), return_index=True)
+    uv_order = used_uv[np.argsort(uv_first)]
+    uv_remap = np.full(len(all_uvs), -1, np.int64)
+    uv_remap[uv_order] = np.arange(len(uv_order))
+    body_quad_uvs = uv_remap[quad_uvs[is_body]]
+    body_uvs_e6 = all_uvs[uv_order]
     if len(body_quads) != BODY_QUAD_COUNT:
         raise ConversionError(f"base.obj: {len(body_quads)} body quads, {BODY_QUAD_COUNT} expected")
     triangles = triangulate_quads(body_quads)
@@ -282,12 +305,15 @@ def build_arrays(wheel_path: Path) -> dict[str, np.ndarray]:
         "frame": "MakeHuman: Y up, faces +Z, subject's left +X",
         "units": {
             "base_vertices_e4": "1e-4 decimetre",
+            "uv_e6": "1e-6 (texture coordinates; quad_uvs: per corner of quad q = triangles "
+            "2q, 2q+1)",
             "target_delta": "1e-3 decimetre",
             "rig_default_head/tail": "metre, Blender frame (Z up, faces -Y)",
         },
         "body_vertex_count": BODY_VERTEX_COUNT,
         "cube_vertex_count": len(cube_sorted),
         "triangle_count": len(triangles),
+        "uv_count": len(body_uvs_e6),
         "joint_groups": len(cube_names),
         "lbs_entries": len(lbs_v),
         "lbs_max_influences": int(np.bincount(lbs_v).max()),
@@ -311,6 +337,8 @@ def build_arrays(wheel_path: Path) -> dict[str, np.ndarray]:
         "header_json": np.array(header_text),
         "base_vertices_e4": base_e4.astype("<i4"),
         "triangles": triangles.astype("<i4"),
+        "uv_e6": body_uvs_e6.astype("<i4"),
+        "quad_uvs": body_quad_uvs.astype("<i4"),
         "joint_group_names": np.array(cube_names),
         "joint_group_ptr": group_ptr.astype("<i4"),
         "joint_group_vertices": group_vertices.astype("<u2"),

@@ -77,6 +77,8 @@ class MakeHumanAsset:
         target_vertex: (E_t,) uint16 row indices into `base_vertices`.
         target_delta: (3, E_t) int16 offsets in units of 1e-3 dm (x, y, z rows).
         header: the converter's JSON header (provenance, counts, checks).
+        uvs: (U, 2) float32 the body's texture coordinates; quad_uvs: (Q, 4) int32 the index
+            of each corner's of quad q (= triangles 2q, 2q+1); both None in an asset without.
     """
 
     base_vertices: np.ndarray
@@ -99,6 +101,8 @@ class MakeHumanAsset:
     target_vertex: np.ndarray
     target_delta: np.ndarray
     header: dict
+    uvs: np.ndarray | None = None
+    quad_uvs: np.ndarray | None = None
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:
@@ -149,6 +153,24 @@ def load_asset(path: str | Path = ASSET_PATH) -> MakeHumanAsset:
         target_vertex=_readonly(a["target_vertex"]),
         target_delta=_readonly(a["target_delta"]),
         header=header,
+        uvs=_readonly((a["uv_e6"] / 1_000_000.0).astype(np.float32)) if "uv_e6" in a else None,
+        quad_uvs=_readonly(a["quad_uvs"].astype(np.int32)) if "quad_uvs" in a else None,
+    )
+
+
+def body_surface(asset: MakeHumanAsset):
+    """The body as MakeHuman models it: its quads (from the triangle pairs), their UVs, and
+    Catmull-Clark subdivision (the base mesh is made for it)."""
+    from scenes.surface import Surface, quads_from_triangle_pairs
+
+    quads = quads_from_triangle_pairs(asset.triangles)
+    uvs = None if asset.uvs is None else asset.uvs[asset.quad_uvs.ravel()]
+    return Surface(
+        np.full(len(quads), 4, dtype=np.int32),
+        quads.ravel().astype(np.int32),
+        uvs,
+        None,
+        "catmullClark",
     )
 
 

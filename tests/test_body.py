@@ -172,6 +172,38 @@ def test_user_skin_round_trip(bodies, john_files, ext):
     assert JOINT_NAMES[u.lbs_indices[top, 0]] == "Head"
 
 
+def test_textured_quad_obj_keeps_its_surface(bodies, john_files, tmp_path):
+    """john written as the quads MakeHuman models, with UVs, a material and a texture: the
+    body keeps the file's vertex order, quads, UVs per corner and the texture's path; the
+    simulation's triangles are the quads' halves."""
+    john = bodies["john"]
+    quads = john.surface.face_indices.reshape(-1, 4)
+    uvs = john.surface.uvs
+    image = tmp_path / "tex" / "skin.png"
+    image.parent.mkdir()
+    from PIL import Image
+
+    Image.new("RGB", (4, 4), (200, 150, 120)).save(image)
+    (tmp_path / "john.mtl").write_text("newmtl skin\nKd 1 1 1\nmap_Kd -s 1 1 1 tex/skin.png\n")
+    lines = ["mtllib john.mtl", "o john"]
+    lines += [f"v {x:.9f} {y:.9f} {z:.9f}" for x, y, z in john.vertices]
+    lines += [f"vt {u:.6f} {v:.6f}" for u, v in uvs]
+    lines.append("usemtl skin")
+    lines += [
+        "f " + " ".join(f"{a + 1}/{4 * q + k + 1}" for k, a in enumerate(quad))
+        for q, quad in enumerate(quads)
+    ]
+    obj = tmp_path / "john.obj"
+    obj.write_text("\n".join(lines) + "\n")
+    u = load_user_body(obj, john_files["json"])
+    np.testing.assert_allclose(u.vertices, john.vertices, atol=1e-8)
+    assert np.array_equal(u.faces, john.faces)
+    assert (u.surface.face_counts == 4).all()
+    assert np.array_equal(u.surface.face_indices, john.surface.face_indices)
+    assert np.array_equal(u.surface.uvs, uvs)
+    assert u.surface.texture == str(image.resolve()) and u.surface.subdivision == "none"
+
+
 def test_user_skin_stl_is_welded(bodies, john_files):
     """STL stores three vertices per triangle; exact duplicates are welded back."""
     john = bodies["john"]

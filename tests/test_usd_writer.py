@@ -141,8 +141,18 @@ def test_skin_time_codes_topology_and_points_bit_for_bit(stage, model, frames):
     assert skin.GetExtentAttr().GetTimeSamples() == [float(f) for f in range(N_FRAMES)]
     counts = np.array(skin.GetFaceVertexCountsAttr().Get())
     indices = np.array(skin.GetFaceVertexIndicesAttr().Get())
-    assert (counts == 3).all() and len(counts) == len(model.skin_faces)
-    assert np.array_equal(indices.reshape(-1, 3), model.skin_faces)
+    # MakeHuman's own quads (the simulation's triangles are their halves), its UVs per corner,
+    # marked for Catmull-Clark subdivision.
+    assert (counts == 4).all() and len(counts) == len(model.skin_faces) // 2 == 13378
+    assert np.array_equal(indices.reshape(-1, 4)[:, :3], model.skin_faces[0::2])
+    assert np.array_equal(indices.reshape(-1, 4)[:, [0, 2, 3]], model.skin_faces[1::2])
+    assert skin.GetSubdivisionSchemeAttr().Get() == UsdGeom.Tokens.catmullClark
+    st = UsdGeom.PrimvarsAPI(skin.GetPrim()).GetPrimvar("st")
+    assert st.GetInterpolation() == UsdGeom.Tokens.faceVarying
+    assert st.GetTypeName() == Sdf.ValueTypeNames.TexCoord2fArray
+    uv = np.array(st.Get())
+    assert np.array_equal(uv, model.surface.uvs) and uv.shape == (4 * 13378, 2)
+    assert 0.0 <= uv.min() and uv.max() <= 1.0
     assert skin.GetFaceVertexCountsAttr().GetTimeSamples() == []
     for f in CHECK_FRAMES:
         got = np.array(points.Get(Usd.TimeCode(f)))
@@ -451,3 +461,33 @@ def test_bad_input(tmp_path, static, frames):
     with pytest.raises(ValueError, match="no frames were written"):
         out.close()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file", "folder.usdc"]
+
+
+def test_textured_user_surface_gets_a_material(tmp_path, static, frames):
+    """A surface naming a texture: UsdPreviewSurface reading it through `st`, bound to the
+    skin; the user's mesh (triangles here) keeps subdivision none."""
+    import dataclasses
+
+    from pxr import UsdShade
+
+    from scenes.surface import Surface
+
+    image = tmp_path / "skin.png"
+    image.write_bytes(b"\x89PNG\r\n\x1a\n")
+    tris = static.skin_faces
+    uvs = np.random.default_rng(1).random((tris.size, 2)).astype(np.float32)
+    surface = Surface(np.full(len(tris), 3, np.int32), tris.ravel(), uvs, str(image))
+    textured = dataclasses.replace(static, skin_surface=surface)
+    path = tmp_path / "textured.usda"
+    write(path, textured, frames[:2])
+    st = Usd.Stage.Open(str(path))
+    skin = UsdGeom.Mesh(st.GetPrimAtPath("/Body/Skin"))
+    assert skin.GetSubdivisionSchemeAttr().Get() == UsdGeom.Tokens.none
+    material, _ = UsdShade.MaterialBindingAPI(skin.GetPrim()).ComputeBoundMaterial()
+    assert material.GetPath() == Sdf.Path("/Body/Looks/Skin")
+    texture = UsdShade.Shader(st.GetPrimAtPath("/Body/Looks/Skin/Texture"))
+    assert texture.GetInput("file").Get().path == str(image)
+    reader = UsdShade.Shader(st.GetPrimAtPath("/Body/Looks/Skin/st"))
+    assert reader.GetInput("varname").Get() == "st"
+    assert np.array_equal(np.array(UsdGeom.PrimvarsAPI(skin).GetPrimvar("st").Get()), uvs)
+    assert validate_stage(path) == []
