@@ -4,13 +4,24 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint format pictures bench clean
+BLENDER_PYTHON ?= python3.11
+BLENDER_VENV := .venv-blender
+BLENDER_STAMP := $(BLENDER_VENV)/.installed
+
+.PHONY: demo test test-blender lint format pictures bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
+
+# bpy (the `blender` dependency group) in its own environment: it pins numpy 1.26.
+$(BLENDER_STAMP): pyproject.toml
+	test -x $(BLENDER_VENV)/bin/python || $(BLENDER_PYTHON) -m venv $(BLENDER_VENV)
+	$(BLENDER_VENV)/bin/python -m pip install --quiet --upgrade pip
+	$(BLENDER_VENV)/bin/python -m pip install --quiet --group blender
+	touch $(BLENDER_STAMP)
 
 demo: $(STAMP)
 	$(BIN)/anatomorph demo
@@ -19,6 +30,10 @@ test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	$(BIN)/python -m pytest -q
+
+# Blender 4.5 imports the demo's stage headless; compared with the stage (tests/test_blender.py).
+test-blender: $(STAMP) $(BLENDER_STAMP)
+	ANATOMORPH_BLENDER_PYTHON=$(BLENDER_VENV)/bin/python $(BIN)/python -m pytest -q tests/test_blender.py
 
 pictures: $(STAMP)
 	$(BIN)/python -m exports.readme_pictures
@@ -35,4 +50,4 @@ format: $(STAMP)
 	$(BIN)/ruff check --fix .
 
 clean:
-	rm -rf $(VENV) out .pytest_cache .ruff_cache
+	rm -rf $(VENV) $(BLENDER_VENV) out .pytest_cache .ruff_cache
