@@ -34,7 +34,9 @@ def resolve_model(spec: str, cache_dir: Path, progress=None):
     if cache.is_file():
         try:
             model = load_fitted_model(cache)
-            if model.metadata.get("fit_params") == wanted and model.name == spec:
+            # A cache from before the skin's surface (quads, UVs) was kept is refitted.
+            fresh = model.surface is not None
+            if model.metadata.get("fit_params") == wanted and model.name == spec and fresh:
                 return model, "cached"
         except ContainerError:
             pass
