@@ -112,8 +112,28 @@ def build_parser() -> argparse.ArgumentParser:
         ),
     )
     p.add_argument("model", metavar="FIT_OR_BODY", help="a .fit.npz file or a built-in body name")
-    p.add_argument("--motion", required=True, help="the BVH clip")
-    p.add_argument("-o", "--output", required=True, help="USD stage to write (.usdc or .usda)")
+    p.add_argument(
+        "--motion",
+        required=True,
+        nargs="+",
+        metavar="BVH_OR_FOLDER",
+        help="the BVH clip; or several clips and/or folders of .bvh files (a mocap library: "
+        "one stage per clip in the folder -o, clips already done with the same inputs skipped, "
+        "failures listed at the end)",
+    )
+    p.add_argument(
+        "-o",
+        "--output",
+        required=True,
+        help="USD stage to write (.usdc or .usda); for several clips, the folder to write "
+        "CLIP.usdc into",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="clips animated at once, in separate processes (several clips only; default 1)",
+    )
     p.add_argument(
         "--mode",
         choices=["kinematic", "tracked"],

@@ -53,9 +53,12 @@ def run(args: argparse.Namespace) -> int:
     from sim.commands.settings import apply_settings, parse_assignments
     from sim.deformer import SimParams
 
+    motions = [args.motion] if isinstance(args.motion, str) else list(args.motion)
+    if len(motions) > 1 or Path(motions[0]).is_dir():
+        return run_library_command(args, motions)
     output = check_output(args.output, (".usdc", ".usda"))
     params = apply_settings(SimParams(), parse_assignments(args.set))
-    motion = Path(args.motion)
+    motion = Path(motions[0])
     if not motion.is_file():
         raise InputError(f"{motion}: no such BVH file")
     quiet_warp()
@@ -128,6 +131,71 @@ def run(args: argparse.Namespace) -> int:
         f"open it: usdview {output} | Blender: File > Import > Universal Scene Description | "
         "Omniverse: open the file"
     )
+    return 0
+
+
+def run_library_command(args: argparse.Namespace, motions: list[str]) -> int:
+    """Several clips onto one fit (`sim.library`): one stage per clip in the folder -o."""
+    from sim.commands.runtime import quiet_warp
+    from sim.commands.settings import apply_settings, parse_assignments
+    from sim.deformer import SimParams
+    from sim.library import clip_paths, run_library
+
+    folder = Path(args.output)
+    if folder.suffix.lower() in (".usdc", ".usda", ".usd"):
+        raise InputError(f"{folder}: several clips write one stage each: give a folder for -o")
+    if folder.exists() and not folder.is_dir():
+        raise InputError(f"{folder}: is a file; several clips need a folder for -o")
+    if args.workers < 1:
+        raise InputError(f"--workers {args.workers}: expected a whole number >= 1")
+    if args.gif:
+        raise InputError("--gif: only for a single clip")
+    clips = clip_paths(motions)
+    options = {
+        "mode": args.mode,
+        "frames": args.frames,
+        "sim_params": apply_settings(SimParams(), parse_assignments(args.set)),
+        "mapping": args.mapping,
+        "rest_frame": parse_rest_frame(args.rest_frame),
+        "fps": parse_fps(args.fps),
+        "layers": parse_layers(args.layers),
+        "normals": None if args.normals == "none" else args.normals,
+    }
+    quiet_warp()
+    start = time.perf_counter()
+    folder.mkdir(parents=True, exist_ok=True)
+    model, how = resolve_model(args.model, folder)
+    fit_path = Path(args.model) if args.model.endswith(".npz") else folder / f"{args.model}.fit.npz"
+    print(f"{len(clips)} clips onto {model.name} ({how}) -> {folder}/, {args.workers} worker(s)")
+    results = run_library(
+        fit_path,
+        clips,
+        folder,
+        options,
+        {"fit": args.model, "fit_source": how},
+        workers=args.workers,
+        report=lambda line: print(line, flush=True),
+    )
+    done = [r for r in results if r.status == "done"]
+    failed = [r for r in results if r.status == "failed"]
+    skipped = len(results) - len(done) - len(failed)
+    per_clip = sum(r.seconds for r in done) / max(len(done), 1)
+    print(
+        f"{len(done)} written ({per_clip:.1f} s per clip), {skipped} skipped, "
+        f"{len(failed)} failed; wall {time.perf_counter() - start:.1f} s"
+    )
+    if args.summary_json:
+        from dataclasses import asdict
+
+        from scenes.atomic import write_text_atomic
+
+        rows = [asdict(r) for r in results]
+        write_text_atomic(args.summary_json, json.dumps(rows, indent=1) + "\n")
+    if failed:
+        print("failed clips:")
+        for r in failed:
+            print(f"  {r.clip}: {r.message}")
+        return 2 if any(r.exit_code == 2 for r in failed) else 3
     return 0
 
 

@@ -1,0 +1,202 @@
+"""A mocap library onto one fit: `anatomorph animate FIT --motion a.bvh b.bvh ... | FOLDER -o OUT/`
+writes one stage per clip, OUT/<clip name>.usdc.
+
+- A clip whose stage is already there with the same inputs is skipped: each stage records a
+  key (`library_key`: the fit file's and the clip's SHA-256, every option that changes the
+  result, the anatomorph version) in its customLayerData, read back without loading the frames.
+- A clip that fails (bad file, unmappable skeleton, numerical trouble) is reported and the
+  others go on; the failures are listed at the end and the exit status is non-zero (2 if any
+  input was bad, else 3).
+- `workers` > 1 runs clips in that many processes (spawned; each loads the fit once per clip,
+  the Warp kernels come from the shared cache). Stages are written atomically, so an
+  interrupted run leaves only finished stages, which the next run skips.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from scenes.errors import InputError
+
+#: customLayerData["anatomorph"] key holding a stage's library key.
+KEY_FIELD = "library_key"
+
+
+def clip_paths(motions: list[str]) -> list[Path]:
+    """The BVH files named or found in the given folders (sorted by name, *.bvh any case);
+    InputError for a missing path, an empty folder or two clips with the same name."""
+    out: list[Path] = []
+    for text in motions:
+        path = Path(text)
+        if path.is_dir():
+            found = sorted(p for p in path.iterdir() if p.suffix.lower() == ".bvh" and p.is_file())
+            if not found:
+                raise InputError(f"{path}: no .bvh files in this folder")
+            out += found
+        elif path.is_file():
+            out.append(path)
+        else:
+            raise InputError(f"{path}: no such BVH file or folder")
+    stems: dict[str, Path] = {}
+    for p in out:
+        if p.stem in stems and stems[p.stem].resolve() != p.resolve():
+            raise InputError(f"{p}: same name as {stems[p.stem]}; both would write {p.stem}.usdc")
+        stems[p.stem] = p
+    return list(dict.fromkeys(out))
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def library_key(fit_path: Path, clip: Path, options: dict) -> str:
+    """SHA-256 of what a clip's stage depends on (module docstring)."""
+    from sim.animate import _version
+
+    mapping = options.get("mapping")
+    blob = json.dumps(
+        {
+            "fit": _sha256(fit_path),
+            "clip": _sha256(clip),
+            "mapping": _sha256(Path(mapping)) if mapping and Path(mapping).is_file() else None,
+            "options": options,
+            "version": _version(),
+        },
+        sort_keys=True,
+        default=str,
+    )
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def stage_key(path: Path) -> str | None:
+    """The library key recorded in the stage at `path`, or None (no stage, another file)."""
+    if not path.is_file():
+        return None
+    from pxr import Sdf
+
+    try:
+        layer = Sdf.Layer.OpenAsAnonymous(str(path), metadataOnly=True)
+    except Exception:  # an unreadable or foreign file is simply not done
+        return None
+    if layer is None:
+        return None
+    data = dict(layer.customLayerData).get("anatomorph", {})
+    value = data.get(KEY_FIELD) if hasattr(data, "get") else None
+    return str(value) if value else None
+
+
+@dataclass
+class ClipResult:
+    """What happened to one clip: status "done", "skipped" or "failed"."""
+
+    clip: str
+    output: str
+    status: str
+    seconds: float = 0.0
+    frames: int = 0
+    message: str = ""
+    exit_code: int = 0
+
+
+def animate_clip(job: dict) -> ClipResult:
+    """Worker: animate one clip (a picklable job dict from `run_library`); never raises for a
+    bad clip or numerical trouble, it reports them."""
+    from fitting.fitted_model import load_fitted_model
+    from sim.animate import animate
+    from sim.commands.runtime import quiet_warp
+
+    clip, output = Path(job["clip"]), Path(job["output"])
+    start = time.perf_counter()
+    try:
+        quiet_warp()
+        model = load_fitted_model(job["fit"])
+        result = animate(
+            model,
+            clip,
+            output,
+            **job["options"],
+            metadata={**job["metadata"], KEY_FIELD: job["key"]},
+        )
+    except InputError as exc:
+        return ClipResult(str(clip), str(output), "failed", message=str(exc), exit_code=2)
+    except RuntimeError as exc:
+        if type(exc).__module__.split(".")[0] not in ("sim", "fitting", "scenes", "exports"):
+            raise
+        return ClipResult(str(clip), str(output), "failed", message=str(exc), exit_code=3)
+    floor = result.floor
+    return ClipResult(
+        str(clip),
+        str(output),
+        "done",
+        seconds=time.perf_counter() - start,
+        frames=result.frames,
+        message=(
+            f"{result.frames} frames at {result.fps:.4g} fps, {result.file_mb:.1f} MB, lowest "
+            f"skin point {1e3 * floor.get('lowest_min_m', 0.0):+.1f} mm"
+        ),
+    )
+
+
+def run_library(
+    fit_path: Path,
+    clips: list[Path],
+    folder: Path,
+    options: dict,
+    metadata: dict,
+    workers: int = 1,
+    report=print,
+) -> list[ClipResult]:
+    """Animate every clip onto the fit at `fit_path` into `folder` (module docstring);
+    `options`: keyword arguments of `sim.animate.animate` (mode, frames, fps, ...); `report`
+    gets one line per clip as it finishes."""
+    folder.mkdir(parents=True, exist_ok=True)
+    jobs, results = [], []
+    for clip in clips:
+        output = folder / f"{clip.stem}.usdc"
+        key = library_key(fit_path, clip, options)
+        if stage_key(output) == key:
+            done = ClipResult(str(clip), str(output), "skipped", message="done already")
+            results.append(done)
+            report(f"{clip.name}: skipped, {output} is up to date")
+            continue
+        jobs.append(
+            {
+                "fit": str(fit_path),
+                "clip": str(clip),
+                "output": str(output),
+                "options": options,
+                "metadata": {**metadata, "motion": str(clip)},
+                "key": key,
+            }
+        )
+
+    def note(r: ClipResult) -> None:
+        results.append(r)
+        name = Path(r.clip).name
+        if r.status == "done":
+            report(f"{name}: wrote {r.output} in {r.seconds:.1f} s ({r.message})")
+        else:
+            report(f"{name}: FAILED: {r.message}")
+
+    if workers <= 1 or len(jobs) <= 1:
+        for job in jobs:
+            note(animate_clip(job))
+    else:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        context = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+            futures = [pool.submit(animate_clip, job) for job in jobs]
+            for future in as_completed(futures):
+                note(future.result())
+    order = {str(c): i for i, c in enumerate(clips)}
+    return sorted(results, key=lambda r: order[r.clip])
