@@ -135,6 +135,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="clips animated at once, in separate processes (several clips only; default 1)",
     )
     p.add_argument(
+        "--cluster",
+        metavar="ADDRESS",
+        help="run the clips on this Dask distributed scheduler (tcp://host:8786) instead of "
+        "local processes; the stages come back here (several clips only)",
+    )
+    p.add_argument(
         "--mode",
         choices=["kinematic", "tracked"],
         default="kinematic",

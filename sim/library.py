@@ -8,8 +8,10 @@ writes one stage per clip, OUT/<clip name>.usdc.
   others go on; the failures are listed at the end and the exit status is non-zero (2 if any
   input was bad, else 3).
 - `workers` > 1 runs clips in that many processes (spawned; each loads the fit once per clip,
-  the Warp kernels come from the shared cache). Stages are written atomically, so an
-  interrupted run leaves only finished stages, which the next run skips.
+  the Warp kernels come from the shared cache). `cluster` hands them to a Dask distributed
+  scheduler instead (as sweeps do): each task gets the fit's and the clip's bytes and sends
+  the stage's bytes back, so the workers need no shared file system. Stages are written
+  atomically, so an interrupted run leaves only finished stages, which the next run skips.
 """
 
 from __future__ import annotations
@@ -145,6 +147,73 @@ def animate_clip(job: dict) -> ClipResult:
     )
 
 
+def cluster_clip(job: dict, fit_bytes: bytes) -> tuple[ClipResult, bytes | None]:
+    """Dask task: `animate_clip` in a scratch folder of the worker from the fit's and the
+    clip's bytes; returns the result and the stage's bytes (None on failure)."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="anatomorph-clip-") as tmp:
+        work = Path(tmp)
+        fit = work / "model.fit.npz"
+        fit.write_bytes(fit_bytes)
+        clip = work / Path(job["clip"]).name
+        clip.write_bytes(job["clip_bytes"])
+        stage = work / Path(job["output"]).name
+        local = {k: v for k, v in job.items() if k != "clip_bytes"}
+        local |= {"fit": str(fit), "clip": str(clip), "output": str(stage)}
+        result = animate_clip(local)
+        data = stage.read_bytes() if result.status == "done" else None
+    result.clip, result.output = job["clip"], job["output"]
+    result.message = result.message.replace(str(clip), job["clip"])
+    return result, data
+
+
+def _run_cluster(address: str, fit_path: Path, jobs: list[dict], note) -> None:
+    """The clips on the Dask scheduler at `address`; stages written here as they come."""
+    import uuid
+
+    from distributed import Client, as_completed
+
+    from scenes.atomic import write_bytes_atomic
+
+    try:
+        client = Client(address, timeout="20s")
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise InputError(f"--cluster {address}: cannot reach the Dask scheduler ({exc})") from None
+    session = uuid.uuid4().hex[:8]
+    try:
+        fit = client.scatter(fit_path.read_bytes(), broadcast=True, hash=False)
+        tasks = [job | {"clip_bytes": Path(job["clip"]).read_bytes()} for job in jobs]
+        futures = client.map(
+            cluster_clip,
+            tasks,
+            fit_bytes=fit,
+            key=[f"anatomorph-clip-{job['key'][:16]}-{session}" for job in jobs],
+        )
+        by_key = {f.key: job for f, job in zip(futures, jobs, strict=True)}
+        for future in as_completed(futures):
+            job = by_key[future.key]
+            try:
+                result, data = future.result()
+            except Exception as exc:  # KilledWorker, lost connection: not the clip's fault
+                note(
+                    ClipResult(
+                        job["clip"],
+                        job["output"],
+                        "failed",
+                        message=f"cluster: {type(exc).__name__}: {exc}; re-run to retry",
+                        exit_code=3,
+                    )
+                )
+                continue
+            if data is not None:
+                write_bytes_atomic(job["output"], data)
+            note(result)
+            future.release()
+    finally:
+        client.close()
+
+
 def run_library(
     fit_path: Path,
     clips: list[Path],
@@ -153,10 +222,12 @@ def run_library(
     metadata: dict,
     workers: int = 1,
     report=print,
+    cluster: str | None = None,
 ) -> list[ClipResult]:
     """Animate every clip onto the fit at `fit_path` into `folder` (module docstring);
     `options`: keyword arguments of `sim.animate.animate` (mode, frames, fps, ...); `report`
-    gets one line per clip as it finishes."""
+    gets one line per clip as it finishes; `cluster`: a Dask scheduler address
+    ("tcp://host:8786") to run the clips on instead of local processes."""
     folder.mkdir(parents=True, exist_ok=True)
     jobs, results = [], []
     for clip in clips:
@@ -186,7 +257,9 @@ def run_library(
         else:
             report(f"{name}: FAILED: {r.message}")
 
-    if workers <= 1 or len(jobs) <= 1:
+    if cluster is not None and jobs:
+        _run_cluster(cluster, fit_path, jobs, note)
+    elif workers <= 1 or len(jobs) <= 1:
         for job in jobs:
             note(animate_clip(job))
     else:

@@ -111,3 +111,38 @@ def test_bad_library_arguments(tmp_path, folder):
         text=True,
     )
     assert result.returncode == 2 and "give a folder for -o" in result.stderr
+
+
+def test_clips_on_a_dask_cluster(fit_path, folder, tmp_path):
+    """The same clips on a Dask scheduler: the stages come back byte for byte as local runs
+    write them (the workers see only the bytes they were sent)."""
+    from distributed import LocalCluster
+
+    clips = clip_paths([str(folder)])
+    options = {"frames": "0:4", "layers": ("skin", "skeleton")}
+    local = run_library(fit_path, clips[1:3], tmp_path / "local", options, {}, report=print)
+    with LocalCluster(
+        n_workers=1, processes=True, threads_per_worker=1, host="127.0.0.1", dashboard_address=None
+    ) as cluster:
+        remote = run_library(
+            fit_path,
+            clips[:3],
+            tmp_path / "remote",
+            options,
+            {},
+            report=print,
+            cluster=cluster.scheduler_address,
+        )
+    assert [r.status for r in local] == ["done", "done"]
+    assert [r.status for r in remote] == ["failed", "done", "done"]
+    assert remote[0].clip == str(clips[0]) and "broken.bvh:" in remote[0].message
+    for name in ("clip_0.usdc", "clip_1.usdc"):
+        from pxr import Usd, UsdGeom
+
+        a = Usd.Stage.Open(str(tmp_path / "local" / name))
+        b = Usd.Stage.Open(str(tmp_path / "remote" / name))
+        pa = UsdGeom.Mesh(a.GetPrimAtPath("/Body/Skin")).GetPointsAttr()
+        pb = UsdGeom.Mesh(b.GetPrimAtPath("/Body/Skin")).GetPointsAttr()
+        assert pa.GetTimeSamples() == pb.GetTimeSamples() == [0.0, 1.0, 2.0, 3.0]
+        for t in pa.GetTimeSamples():
+            assert list(pa.Get(t)) == list(pb.Get(t))

@@ -166,7 +166,8 @@ def run_library_command(args: argparse.Namespace, motions: list[str]) -> int:
     folder.mkdir(parents=True, exist_ok=True)
     model, how = resolve_model(args.model, folder)
     fit_path = Path(args.model) if args.model.endswith(".npz") else folder / f"{args.model}.fit.npz"
-    print(f"{len(clips)} clips onto {model.name} ({how}) -> {folder}/, {args.workers} worker(s)")
+    where = f"cluster {args.cluster}" if args.cluster else f"{args.workers} worker(s)"
+    print(f"{len(clips)} clips onto {model.name} ({how}) -> {folder}/, {where}")
     results = run_library(
         fit_path,
         clips,
@@ -175,6 +176,7 @@ def run_library_command(args: argparse.Namespace, motions: list[str]) -> int:
         {"fit": args.model, "fit_source": how},
         workers=args.workers,
         report=lambda line: print(line, flush=True),
+        cluster=getattr(args, "cluster", None),
     )
     done = [r for r in results if r.status == "done"]
     failed = [r for r in results if r.status == "failed"]
