@@ -38,7 +38,8 @@ The skin shows the surface as given where the fit carries it (`StageStatic.skin_
 input's polygons (quads stay quads; the simulation's triangles are only inside), its UVs as the
 face-varying `primvars:st` (texCoord2f), its subdivision scheme (Catmull-Clark for the
 MakeHuman bodies, none for a user's mesh), and where the input names a texture a
-UsdPreviewSurface material /Body/Looks/Skin reading it through `st`, bound to the skin.
+UsdPreviewSurface material /Body/Looks/Skin reading it through `st` (the image named relative
+to the stage), bound to the skin.
 
 Normals of the skin (`normals=`): None (default) authors none and sets
 `subdivisionScheme = "none"`, so viewers compute smooth normals from each frame's points;
@@ -472,7 +473,9 @@ class UsdAnimationWriter:
         reader.CreateInput("varname", Sdf.ValueTypeNames.String).Set("st")
         texture = UsdShade.Shader.Define(stage, "/Body/Looks/Skin/Texture")
         texture.CreateIdAttr("UsdUVTexture")
-        texture.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath(surface.texture))
+        # Relative to the stage, so the stage and its texture can move together.
+        image = os.path.relpath(surface.texture, self.path.resolve().parent)
+        texture.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath(image))
         texture.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(
             reader.ConnectableAPI(), "result"
         )

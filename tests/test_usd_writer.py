@@ -486,7 +486,8 @@ def test_textured_user_surface_gets_a_material(tmp_path, static, frames):
     material, _ = UsdShade.MaterialBindingAPI(skin.GetPrim()).ComputeBoundMaterial()
     assert material.GetPath() == Sdf.Path("/Body/Looks/Skin")
     texture = UsdShade.Shader(st.GetPrimAtPath("/Body/Looks/Skin/Texture"))
-    assert texture.GetInput("file").Get().path == str(image)
+    assert texture.GetInput("file").Get().path == "skin.png"  # relative to the stage
+    assert texture.GetInput("file").Get().resolvedPath == str(image)
     reader = UsdShade.Shader(st.GetPrimAtPath("/Body/Looks/Skin/st"))
     assert reader.GetInput("varname").Get() == "st"
     assert np.array_equal(np.array(UsdGeom.PrimvarsAPI(skin).GetPrimvar("st").Get()), uvs)
