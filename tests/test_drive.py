@@ -194,6 +194,10 @@ def test_exploding_velocity_names_frame_and_segment(art, short_walk):
     # The targets lead by 2 weld time constants, so the jump shows while stepping to 19 or 20.
     assert err.value.frame in (19, 20) and err.value.segment == "Hips"
     assert f"frame {err.value.frame}" in str(err.value) and "'Hips'" in str(err.value)
+    # Played from clip frame 1 (short_walk is frames 1..40): the error names the clip's frame.
+    with pytest.raises(SimulationExploded) as err:
+        drive(art, jumped, mode="tracked", first_frame=1)
+    assert err.value.frame in (20, 21) and f"frame {err.value.frame}:" in str(err.value)
 
 
 def test_nan_state_names_frame_and_segment(art, short_walk):
