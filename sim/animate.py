@@ -32,8 +32,12 @@ class AnimationResult:
     file_mb: float = 0.0
     sim_params: dict = field(default_factory=dict)
     metrics: dict[str, float] = field(default_factory=dict)
+    floor: dict = field(default_factory=dict)
+    rest: str = ""
+    clip_fps: float = 0.0
+    layer_bytes: dict[str, int] = field(default_factory=dict)
     #: `sim.layer_metrics` results for "anatomorph", "lbs" and "dqs" on the same frames.
-    layers: dict[str, dict] = field(default_factory=dict)
+    layer_metrics: dict[str, dict] = field(default_factory=dict)
 
     @property
     def ms_per_frame(self) -> float:
@@ -146,19 +150,27 @@ def animate(
     frames: str | None = None,
     sim_params=None,
     mapping=None,
+    rest_frame="auto",
+    fps: float | None = None,
+    layers: tuple[str, ...] | None = None,
     metadata: dict | None = None,
     progress: Callable[[int, int], None] | None = None,
     normals: str | None = None,
     device: str = "cpu",
 ) -> AnimationResult:
     """Play the BVH clip `motion_path` on the fitted `model` and write the USD stage `output`
-    (.usdc or .usda). `frames` is 'A:B' in clip frames; `progress(done, total)` per frame;
+    (.usdc or .usda). `frames` is 'A:B' in clip frames; `rest_frame`: "auto", None (zero
+    rotations) or a frame (`sim.retarget.retarget`); `fps`: resample the clip to this rate
+    before the drive (`RetargetedMotion.resample`; None keeps the clip's; the stage's frames then
+    count at that rate, from `frames`' start time); `layers`: the stage's parts (default all,
+    `exports.usd_writer.LAYERS`); `progress(done, total)` per frame;
     `normals`: None (viewers compute them), "static" or "per_frame" (see exports.usd_writer)."""
     from exports.usd_static import StageStatic
-    from exports.usd_writer import UsdAnimationWriter
+    from exports.usd_writer import LAYERS, UsdAnimationWriter
     from scenes.bvh import read_bvh
     from sim.api import drive_clip, resolve_frames
     from sim.deformer import Deformer, SimParams
+    from sim.grounding import FloorStats
     from sim.retarget import retarget
 
     if mode not in ("kinematic", "tracked"):
@@ -173,9 +185,13 @@ def animate(
         seconds[name] = seconds.get(name, 0.0) + now - clock
         clock = now
 
-    whole = retarget(read_bvh(motion_path), model.skeleton, mapping)
+    whole = retarget(read_bvh(motion_path), model.skeleton, mapping, rest_frame=rest_frame)
     a, b = resolve_frames(whole, frames)  # from frame 1 when frame 0 is the file's rest pose
-    driven = drive_clip(model, whole.slice(a, b), mode, first_frame=a)
+    moved, first = whole.slice(a, b), a
+    if fps is not None:
+        first = round(a * whole.frame_time * fps)
+        moved = moved.resample(fps)
+    driven = drive_clip(model, moved, mode, first_frame=first)
     lap("drive")
 
     deformer = Deformer(model, params, device=device)
@@ -185,48 +201,62 @@ def animate(
         "anatomorph": _version(),
         "motion": str(motion_path),
         "frames": f"{a}:{b}",
+        "clip_fps": whole.fps,
         "mode": mode,
+        "rest_pose": whole.rest_how,
         "model": model.name,
         "sim_params": asdict(params),
         **(metadata or {}),
     }
-    count = b - a
+    count = moved.n_frames
     rows = layer_rows(count)
     muscles: list = []
+    layer_skins: list = []
     running = _RunningMetrics(np.asarray(model.skin_vertices, np.float64), model.skin_faces)
     fps = driven.fps
-    layer_skins: list = []
+    floor = FloorStats(fps)
     with UsdAnimationWriter(
-        output, fps=fps, static=static, start_frame=a, metadata=info, normals=normals
+        output,
+        fps=fps,
+        static=static,
+        start_frame=first,
+        metadata=info,
+        normals=normals,
+        layers=layers or LAYERS,
     ) as writer:
         for i in range(count):
             state = deformer.step(driven.rotations[i], driven.translations[i])
-            check_frame(state, a + i, model)
+            check_frame(state, first + i, model)
             lap("deform")
             running.add(state.skin_points)
+            floor.add(state.skin_points, driven.support is None or bool(driven.support[i]))
             if i in rows:
                 layer_skins.append(state.skin_points)
                 muscles.append(state.muscle_points)
             lap("metrics")
-            write_state(writer, static, a + i, state)
+            write_state(writer, static, first + i, state)
             lap("write")
             if progress:
                 progress(i + 1, count)
     lap("write")
-    layers = layer_comparison(model, driven, rows, layer_skins, muscles, device)
+    layer_report = layer_comparison(model, driven, rows, layer_skins, muscles, device)
     lap("metrics")
     size = Path(output).stat().st_size / 1e6
     return AnimationResult(
         output=str(output),
         frames=count,
-        first_frame=a,
+        first_frame=first,
         fps=fps,
         mode=mode,
         seconds={k: round(v, 4) for k, v in seconds.items()},
         file_mb=round(size, 2),
         sim_params=asdict(params),
         metrics=running.result(),
-        layers=layers,
+        floor={**driven.grounding, **floor.result()},
+        rest=whole.rest_how,
+        clip_fps=whole.fps,
+        layer_bytes=dict(writer.layer_bytes),
+        layer_metrics=layer_report,
     )
 
 

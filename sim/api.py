@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -90,8 +90,8 @@ def load_fit(fit: str | os.PathLike, cache_dir: str | os.PathLike | None = None)
 
 def resolve_frames(motion, frames: str | tuple[int, int] | None) -> tuple[int, int]:
     """Clip frames [a, b) of a `sim.retarget.RetargetedMotion` as `sim.animate.animate` plays
-    them: 'A:B' text or a pair; None = the whole clip, from frame 1 when frame 0 is the file's
-    rest pose (CMU: the converter's T-pose)."""
+    them: 'A:B' text or a pair; None = the whole clip without its lead-in (frame 0 when it is
+    the file's reference T- or A-pose, `sim.retarget.choose_rest`)."""
     from sim.animate import parse_frames
 
     n = motion.n_frames
@@ -101,8 +101,8 @@ def resolve_frames(motion, frames: str | tuple[int, int] | None) -> tuple[int, i
             raise InputError(f"frames {a}:{b}: outside the clip, which has frames 0..{n - 1}")
         return a, b
     a, b = parse_frames(frames, n)
-    if frames is None and motion.rest_frame == 0 and n > 1:
-        a = 1
+    if frames is None and n > motion.lead_in:
+        a = motion.lead_in
     return a, b
 
 
@@ -115,6 +115,8 @@ class DrivenClip:
             a rest point p of segment j is at R p + t.
         rest_rotations: (J, 3, 3) the segments' rest body frames (for USD bone transforms).
         first_frame: clip frame of row 0.  fps: frames per second.  mode: the drive mode.
+        grounding: what `sim.grounding.ground_motion` did (JSON-ready; empty when not grounded).
+        support: (F,) bool frames where a foot carries the body (None when not grounded).
     """
 
     rotations: np.ndarray
@@ -123,21 +125,32 @@ class DrivenClip:
     first_frame: int
     fps: float
     mode: str
+    grounding: dict = field(default_factory=dict)
+    support: np.ndarray | None = None
 
     @property
     def n_frames(self) -> int:
         return len(self.rotations)
 
 
-def drive_clip(model, moved, mode: str = "kinematic", first_frame: int = 0) -> DrivenClip:
+def drive_clip(
+    model, moved, mode: str = "kinematic", first_frame: int = 0, ground: bool = True
+) -> DrivenClip:
     """Drive the retargeted clip slice `moved` on `model` (`sim.drive.drive`) and return the
-    segment motions (`sim.animate.segment_motion`)."""
+    segment motions (`sim.animate.segment_motion`). With `ground`, the clip is first put on the
+    floor (`sim.grounding.ground_motion`: a vertical shift per frame)."""
     from sim.animate import segment_motion
     from sim.articulated import articulated_from_fitted
     from sim.drive import drive
+    from sim.grounding import ground_motion
 
+    grounding, support = {}, None
+    if ground:
+        moved, grounding, support = ground_motion(
+            moved, model.skin_vertices, model.lbs_indices, model.lbs_weights
+        )
     art = articulated_from_fitted(model)
-    transforms = drive(art, moved, mode=mode)
+    transforms = drive(art, moved, mode=mode, first_frame=first_frame)
     rot, trans = segment_motion(transforms, art.rest_rotations, model.joint_heads)
     fps = float(moved.fps)
     if abs(fps - round(fps)) < 0.01:
@@ -149,6 +162,8 @@ def drive_clip(model, moved, mode: str = "kinematic", first_frame: int = 0) -> D
         first_frame=int(first_frame),
         fps=fps,
         mode=mode,
+        grounding=grounding,
+        support=support,
     )
 
 

@@ -112,8 +112,34 @@ def build_parser() -> argparse.ArgumentParser:
         ),
     )
     p.add_argument("model", metavar="FIT_OR_BODY", help="a .fit.npz file or a built-in body name")
-    p.add_argument("--motion", required=True, help="the BVH clip")
-    p.add_argument("-o", "--output", required=True, help="USD stage to write (.usdc or .usda)")
+    p.add_argument(
+        "--motion",
+        required=True,
+        nargs="+",
+        metavar="BVH_OR_FOLDER",
+        help="the BVH clip; or several clips and/or folders of .bvh files (a mocap library: "
+        "one stage per clip in the folder -o, clips already done with the same inputs skipped, "
+        "failures listed at the end)",
+    )
+    p.add_argument(
+        "-o",
+        "--output",
+        required=True,
+        help="USD stage to write (.usdc or .usda); for several clips, the folder to write "
+        "CLIP.usdc into",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="clips animated at once, in separate processes (several clips only; default 1)",
+    )
+    p.add_argument(
+        "--cluster",
+        metavar="ADDRESS",
+        help="run the clips on this Dask distributed scheduler (tcp://host:8786) instead of "
+        "local processes; the stages come back here (several clips only)",
+    )
     p.add_argument(
         "--mode",
         choices=["kinematic", "tracked"],
@@ -135,6 +161,28 @@ def build_parser() -> argparse.ArgumentParser:
         "iterations (10), bulge_gain (1.0), damping (0.1), inertia (0.0), ...",
     )
     p.add_argument("--mapping", help="JSON joint-name map for BVHs with other joint names")
+    p.add_argument(
+        "--rest-frame",
+        dest="rest_frame",
+        default="auto",
+        metavar="auto|none|N",
+        help="the BVH's rest pose, matched to the body's: auto (default: a T- or A-pose first "
+        "frame, found by its pose and left out of the animation; else the zero rotations if they "
+        "are a human pose; else the clip's most neutral frame), none (zero rotations) or a frame "
+        "number",
+    )
+    p.add_argument(
+        "--fps",
+        type=float,
+        help="resample the clip to this frame rate before the drive (rotations by slerp, "
+        "positions linearly), e.g. 24, 25, 30 or 60 for a DCC's scene rate (default: the clip's)",
+    )
+    p.add_argument(
+        "--layers",
+        default="skin,muscles,bones,skeleton",
+        help="comma-separated parts of the stage to write: skin, muscles, bones, skeleton "
+        "(default: all)",
+    )
     p.add_argument(
         "--normals",
         choices=["none", "static", "per_frame"],

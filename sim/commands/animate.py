@@ -34,7 +34,9 @@ def resolve_model(spec: str, cache_dir: Path, progress=None):
     if cache.is_file():
         try:
             model = load_fitted_model(cache)
-            if model.metadata.get("fit_params") == wanted and model.name == spec:
+            # A cache from before the skin's surface (quads, UVs) was kept is refitted.
+            fresh = model.surface is not None
+            if model.metadata.get("fit_params") == wanted and model.name == spec and fresh:
                 return model, "cached"
         except ContainerError:
             pass
@@ -51,9 +53,12 @@ def run(args: argparse.Namespace) -> int:
     from sim.commands.settings import apply_settings, parse_assignments
     from sim.deformer import SimParams
 
+    motions = [args.motion] if isinstance(args.motion, str) else list(args.motion)
+    if len(motions) > 1 or Path(motions[0]).is_dir():
+        return run_library_command(args, motions)
     output = check_output(args.output, (".usdc", ".usda"))
     params = apply_settings(SimParams(), parse_assignments(args.set))
-    motion = Path(args.motion)
+    motion = Path(motions[0])
     if not motion.is_file():
         raise InputError(f"{motion}: no such BVH file")
     quiet_warp()
@@ -74,6 +79,9 @@ def run(args: argparse.Namespace) -> int:
         frames=args.frames,
         sim_params=params,
         mapping=args.mapping,
+        rest_frame=parse_rest_frame(args.rest_frame),
+        fps=parse_fps(args.fps),
+        layers=parse_layers(args.layers),
         metadata={"fit": args.model, "fit_source": how},
         progress=progress,
         normals=None if args.normals == "none" else args.normals,
@@ -81,10 +89,16 @@ def run(args: argparse.Namespace) -> int:
     bar.close()
     wall = time.perf_counter() - start
     s = result.seconds
+    rate = f"{result.fps:.4g} fps"
+    if abs(result.fps - result.clip_fps) > 0.01:
+        rate += f" (resampled from the clip's {result.clip_fps:.4g})"
     print(
         f"wrote {output} ({result.file_mb:.1f} MB): {result.frames} frames from frame "
-        f"{result.first_frame} at {result.fps:.0f} fps, mode {result.mode}"
+        f"{result.first_frame} at {rate}, mode {result.mode}"
     )
+    sizes = ", ".join(f"{k} {v / 1e6:.1f} MB" for k, v in result.layer_bytes.items())
+    print(f"layers (time-sampled data): {sizes}")
+    print(f"rest pose: {result.rest}")
     print(
         f"model {model.name} ({how}, {fit_seconds:.2f} s); drive {s.get('drive', 0):.2f} s, "
         f"setup {s.get('setup', 0):.2f} s, deform {s.get('deform', 0):.2f} s, "
@@ -105,8 +119,10 @@ def run(args: argparse.Namespace) -> int:
         f"deformation: skin volume |V/V0 - 1| mean {m['volume_mean_abs_dev']:.4f}, max "
         f"{m['volume_max_abs_dev']:.4f}; RMS edge strain {m['strain_rms']:.4f}"
     )
-    if result.layers:
-        print(layer_table(result.layers))
+    if result.floor:
+        print(format_floor(result.floor))
+    if result.layer_metrics:
+        print(layer_table(result.layer_metrics))
     if args.summary_json:
         from scenes.atomic import write_text_atomic
 
@@ -118,6 +134,128 @@ def run(args: argparse.Namespace) -> int:
         "Omniverse: open the file"
     )
     return 0
+
+
+def run_library_command(args: argparse.Namespace, motions: list[str]) -> int:
+    """Several clips onto one fit (`sim.library`): one stage per clip in the folder -o."""
+    from sim.commands.runtime import quiet_warp
+    from sim.commands.settings import apply_settings, parse_assignments
+    from sim.deformer import SimParams
+    from sim.library import clip_paths, run_library
+
+    folder = Path(args.output)
+    if folder.suffix.lower() in (".usdc", ".usda", ".usd"):
+        raise InputError(f"{folder}: several clips write one stage each: give a folder for -o")
+    if folder.exists() and not folder.is_dir():
+        raise InputError(f"{folder}: is a file; several clips need a folder for -o")
+    if args.workers < 1:
+        raise InputError(f"--workers {args.workers}: expected a whole number >= 1")
+    if args.gif:
+        raise InputError("--gif: only for a single clip")
+    clips = clip_paths(motions)
+    options = {
+        "mode": args.mode,
+        "frames": args.frames,
+        "sim_params": apply_settings(SimParams(), parse_assignments(args.set)),
+        "mapping": args.mapping,
+        "rest_frame": parse_rest_frame(args.rest_frame),
+        "fps": parse_fps(args.fps),
+        "layers": parse_layers(args.layers),
+        "normals": None if args.normals == "none" else args.normals,
+    }
+    quiet_warp()
+    start = time.perf_counter()
+    folder.mkdir(parents=True, exist_ok=True)
+    model, how = resolve_model(args.model, folder)
+    fit_path = Path(args.model) if args.model.endswith(".npz") else folder / f"{args.model}.fit.npz"
+    where = f"cluster {args.cluster}" if args.cluster else f"{args.workers} worker(s)"
+    print(f"{len(clips)} clips onto {model.name} ({how}) -> {folder}/, {where}")
+    results = run_library(
+        fit_path,
+        clips,
+        folder,
+        options,
+        {"fit": args.model, "fit_source": how},
+        workers=args.workers,
+        report=lambda line: print(line, flush=True),
+        cluster=getattr(args, "cluster", None),
+    )
+    done = [r for r in results if r.status == "done"]
+    failed = [r for r in results if r.status == "failed"]
+    skipped = len(results) - len(done) - len(failed)
+    per_clip = sum(r.seconds for r in done) / max(len(done), 1)
+    print(
+        f"{len(done)} written ({per_clip:.1f} s per clip), {skipped} skipped, "
+        f"{len(failed)} failed; wall {time.perf_counter() - start:.1f} s"
+    )
+    if args.summary_json:
+        from dataclasses import asdict
+
+        from scenes.atomic import write_text_atomic
+
+        rows = [asdict(r) for r in results]
+        write_text_atomic(args.summary_json, json.dumps(rows, indent=1) + "\n")
+    if failed:
+        print("failed clips:")
+        for r in failed:
+            print(f"  {r.clip}: {r.message}")
+        return 2 if any(r.exit_code == 2 for r in failed) else 3
+    return 0
+
+
+def parse_fps(value):
+    """--fps: None or a positive rate; InputError otherwise."""
+    if value is None:
+        return None
+    if not (value > 0 and value < 1e4):
+        raise InputError(f"--fps {value:g}: expected a positive frame rate such as 24, 30 or 60")
+    return float(value)
+
+
+def parse_layers(text: str) -> tuple[str, ...]:
+    """--layers "skin,muscles,...": the names, checked; InputError otherwise."""
+    from exports.usd_writer import LAYERS
+
+    names = tuple(x.strip() for x in str(text).split(",") if x.strip())
+    bad = [x for x in names if x not in LAYERS]
+    if bad or not names:
+        raise InputError(
+            f"--layers {text!r}: expected a comma-separated list of {', '.join(LAYERS)}"
+        )
+    return names
+
+
+def parse_rest_frame(text: str):
+    """--rest-frame: "auto", None for "none", or a frame number; InputError otherwise."""
+    key = str(text).strip().lower()
+    if key in ("auto", "none"):
+        return None if key == "none" else "auto"
+    if key.isdigit():
+        return int(key)
+    raise InputError(f"--rest-frame {text!r}: expected auto, none or a frame number")
+
+
+def format_floor(floor: dict) -> str:
+    """Summary lines of `sim.animate.AnimationResult.floor` (millimetres, m/s)."""
+    text = (
+        f"floor: lowest skin point {1e3 * floor['lowest_min_m']:+.1f} to "
+        f"{1e3 * floor['lowest_max_m']:+.1f} mm, more than 5 mm below on "
+        f"{100 * floor['frames_below_5mm']:.1f} % of frames"
+    )
+    if "support_max_above_m" in floor:
+        text += (
+            f"; on support frames ({100 * floor['support_fraction']:.0f} %) at most "
+            f"{1e3 * floor['support_max_above_m']:.1f} mm above"
+        )
+    if "sliding_median_mps" in floor:
+        text += (
+            f"\n  foot sliding (supporting foot, horizontal): median "
+            f"{floor['sliding_median_mps']:.3f} m/s, 95th percentile "
+            f"{floor['sliding_p95_mps']:.3f} m/s"
+        )
+    if "grounding" in floor:
+        text += f"\n  grounding: {floor['grounding']}"
+    return text
 
 
 def layer_table(layers: dict) -> str:
