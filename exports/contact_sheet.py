@@ -101,8 +101,14 @@ def png_bytes(image: np.ndarray) -> bytes:
     """The PNG encoding of an (H, W, 3) uint8 image."""
     from PIL import Image
 
+    from PIL.PngImagePlugin import PngInfo
+
+    info = PngInfo()
+    info.add_text("Software", "anatomorph")  # marks the file as ours (sim.commands.outputs)
     buf = io.BytesIO()
-    Image.fromarray(_check_image(image, "image")).save(buf, format="PNG", optimize=False)
+    Image.fromarray(_check_image(image, "image")).save(
+        buf, format="PNG", optimize=False, pnginfo=info
+    )
     return buf.getvalue()
 
 
@@ -155,6 +161,7 @@ def write_animation(path: str | os.PathLike, images: Sequence[np.ndarray], fps: 
         duration=max(20, round(1000.0 / fps)),
         loop=0,
         disposal=1,
+        comment=b"anatomorph",
     )
     return write_bytes_atomic(path, buf.getvalue())
 
@@ -174,6 +181,7 @@ def _write_mp4(path: Path, imgs: list[np.ndarray], fps: float) -> Path:
             pix_fmt_out="yuv420p",
             macro_block_size=1,
             quality=7,
+            output_params=["-metadata", "comment=anatomorph"],
         )
         writer.send(None)
         try:

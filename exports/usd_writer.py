@@ -30,7 +30,8 @@ the clip grows (`exports.bench_usd`: john, 1,000 frames, resident memory +3 MB w
 file). The file is written under a temporary name in the output directory and renamed onto
 `path` only by a successful `close()`; an exception in a `with` block, `abort()`, or a writer
 dropped unclosed removes the temporary file and leaves any previous file at `path` untouched (a
-killed process can leave a hidden `.NAME.*.tmp.usdc` behind). `.usda` output is streamed to a
+killed process can leave a hidden `.NAME.pidPID.*.tmp.usdc` behind, which the next writer of
+the same `path` removes: `scenes.atomic`). `.usda` output is streamed to a
 temporary `.usdc` the same way and exported as text at the end (text is ~10x slower and ~3x
 larger; for small clips and debugging).
 
@@ -46,7 +47,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -62,6 +62,7 @@ from exports.usd_static import (
     muscle_group_color,
     muscle_points_from_slices,
 )
+from scenes.atomic import new_temporary
 from scenes.errors import InputError
 
 if TYPE_CHECKING:
@@ -250,16 +251,12 @@ class UsdAnimationWriter:
         self._layer: Sdf.Layer | None = None
         t0 = time.perf_counter()
         try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(
-                prefix=f".{self.path.name}.", suffix=".tmp.usdc", dir=self.path.parent
-            )
-            os.close(fd)
+            tmp = new_temporary(self.path, ".tmp.usdc")
         except OSError as e:
             raise InputError(
                 f"{self.path}: cannot write in {self.path.parent}: {e.strerror or e}"
             ) from None
-        self._tmp = Path(tmp)
+        self._tmp = tmp
         try:
             self._layer = Sdf.Layer.CreateNew(str(self._tmp))
             if self._layer is None:
@@ -640,11 +637,8 @@ class UsdAnimationWriter:
             self._save()
             final = self._tmp
             if self.usda:
-                fd, text = tempfile.mkstemp(
-                    prefix=f".{self.path.name}.", suffix=".tmp.usda", dir=self.path.parent
-                )
-                os.close(fd)
-                self._tmp_text = Path(text)
+                self._tmp_text = new_temporary(self.path, ".tmp.usda")
+                text = str(self._tmp_text)
                 if not layer.Export(text):
                     raise OSError(f"usd-core could not export {text}")
                 final = self._tmp_text

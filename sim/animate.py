@@ -54,12 +54,79 @@ def parse_frames(text: str | None, n_frames: int) -> tuple[int, int]:
         b = int(b_text) if sep and b_text.strip() else (n_frames if sep else a + 1)
     except ValueError:
         raise InputError(f"--frames {text!r}: expected A:B with whole numbers") from None
-    if not (0 <= a < b <= n_frames):
+    check_frame_range(a, b, n_frames, f"--frames {text}")
+    return a, b
+
+
+def check_frame_range(a: int, b: int, n_frames: int, where: str) -> None:
+    """InputError unless 0 <= a < b <= n_frames, saying which way [a, b) is wrong."""
+    if a == b:
+        raise InputError(f"{where}: empty range (A:B takes frames A to B-1; B must exceed A)")
+    if a > b:
+        raise InputError(f"{where}: reversed range (A:B takes frames A to B-1; B must exceed A)")
+    if not (0 <= a and b <= n_frames):
         raise InputError(
-            f"--frames {text}: outside the clip, which has frames 0..{n_frames - 1} "
+            f"{where}: outside the clip, which has frames 0..{n_frames - 1} "
             f"(A:B takes frames A to B-1)"
         )
-    return a, b
+
+
+#: The fastest the root may move between two frames, m/s (as the tracked drive's bound,
+#: `sim.drive.TrackingParams.max_speed`): faster is a broken clip, not a motion.
+MAX_ROOT_SPEED = 50.0
+
+
+class ImpossibleMotion(InputError):
+    """A clip whose root jumps faster than any body moves; names the clip frame."""
+
+
+def check_motion(moved, first_frame: int = 0) -> None:
+    """Raise `ImpossibleMotion` naming the clip frame where the retargeted root of `moved`
+    (a `sim.retarget.RetargetedMotion`, row 0 = clip frame `first_frame`) is not finite or
+    moves faster than `MAX_ROOT_SPEED` from the frame before."""
+    pos = np.asarray(moved.root_positions, dtype=np.float64)
+    bad = np.flatnonzero(~np.isfinite(pos).all(axis=1))
+    if bad.size:
+        raise ImpossibleMotion(
+            f"{moved.source}: clip frame {first_frame + int(bad[0])}: the root position is "
+            "not a finite number"
+        )
+    if len(pos) < 2:
+        return
+    speed = np.linalg.norm(np.diff(pos, axis=0), axis=1) / moved.frame_time
+    fast = np.flatnonzero(speed > MAX_ROOT_SPEED)
+    if fast.size:
+        i = int(fast[0]) + 1
+        jump = float(np.linalg.norm(pos[i] - pos[i - 1]))
+        raise ImpossibleMotion(
+            f"{moved.source}: clip frame {first_frame + i}: the root jumps {jump:.3g} m from "
+            f"the frame before ({speed[i - 1]:.3g} m/s; a body moves at most "
+            f"{MAX_ROOT_SPEED:g} m/s): a broken value in the clip?"
+        )
+
+
+def mapping_warnings(moved, strict: bool = False) -> list[str]:
+    """What the retargeting leaves out, one line each: BVH joints the name table does not
+    know, and our segments that no BVH joint drives (they follow their parent rigidly).
+    With `strict` these are errors (`sim.retarget.RetargetError`)."""
+    from sim.retarget import RetargetError
+
+    names = moved.skeleton.names
+    undriven = [names[j] for j in np.flatnonzero(np.asarray(moved.mapping.sources) < 0)]
+    lines = []
+    if moved.mapping.unmapped:
+        lines.append(
+            f"{moved.source}: BVH joints not mapped onto ours ({moved.mapping.scheme!r} name "
+            f"table; give --mapping to map them): {', '.join(moved.mapping.unmapped)}"
+        )
+    if undriven:
+        lines.append(
+            f"{moved.source}: our segments that no BVH joint drives (they follow their parent "
+            f"rigidly): {', '.join(undriven)}"
+        )
+    if strict and lines:
+        raise RetargetError("; ".join(lines) + " (--strict)")
+    return lines
 
 
 def segment_motion(transforms, rest_rotations: np.ndarray, rest_heads: np.ndarray):
@@ -147,10 +214,14 @@ def animate(
     progress: Callable[[int, int], None] | None = None,
     normals: str | None = None,
     device: str = "cpu",
+    strict: bool = False,
+    warn: Callable[[str], None] | None = None,
 ) -> AnimationResult:
     """Play the BVH clip `motion_path` on the fitted `model` and write the USD stage `output`
     (.usdc or .usda). `frames` is 'A:B' in clip frames; `progress(done, total)` per frame;
-    `normals`: None (viewers compute them), "static" or "per_frame" (see exports.usd_writer)."""
+    `normals`: None (viewers compute them), "static" or "per_frame" (see exports.usd_writer).
+    BVH joints that map to nothing and segments nothing drives go to `warn(line)` (errors with
+    `strict`); a clip whose root jumps impossibly raises `ImpossibleMotion`."""
     from exports.usd_static import StageStatic
     from exports.usd_writer import UsdAnimationWriter
     from scenes.bvh import read_bvh
@@ -170,8 +241,12 @@ def animate(
         seconds[name] = seconds.get(name, 0.0) + now - clock
         clock = now
 
-    whole = retarget(read_bvh(motion_path), model.skeleton, mapping)
+    whole = retarget(read_bvh(motion_path), model.skeleton, mapping, strict=strict)
+    for line in mapping_warnings(whole, strict):
+        if warn is not None:
+            warn(line)
     a, b = resolve_frames(whole, frames)  # from frame 1 when frame 0 is the file's rest pose
+    check_motion(whole.slice(a, b), a)
     driven = drive_clip(model, whole.slice(a, b), mode, first_frame=a)
     lap("drive")
 

@@ -63,8 +63,8 @@ BASELINE_METHODS = {"lbs": "linear", "dqs": "dual_quaternion"}
 
 def load_fit(fit: str | os.PathLike, cache_dir: str | os.PathLike | None = None):
     """A `FittedModel`: a .fit.npz file is loaded; a built-in body name (`anatomorph bodies`)
-    is fitted with default parameters, and cached as CACHE_DIR/NAME.fit.npz when `cache_dir`
-    is given (`sim.commands.animate.resolve_model`)."""
+    is fitted with default parameters, and cached in CACHE_DIR when `cache_dir` is given
+    (`sim.commands.animate.resolve_model`)."""
     from fitting.fit import fit_body
     from fitting.fitted_model import load_fitted_model
     from scenes.body import BUILTIN_BODIES, builtin_body
@@ -77,7 +77,6 @@ def load_fit(fit: str | os.PathLike, cache_dir: str | os.PathLike | None = None)
     if cache_dir is not None:
         from sim.commands.animate import resolve_model
 
-        Path(cache_dir).mkdir(parents=True, exist_ok=True)
         return resolve_model(spec, Path(cache_dir))[0]
     if spec not in BUILTIN_BODIES:
         raise InputError(
@@ -91,13 +90,12 @@ def resolve_frames(motion, frames: str | tuple[int, int] | None) -> tuple[int, i
     """Clip frames [a, b) of a `sim.retarget.RetargetedMotion` as `sim.animate.animate` plays
     them: 'A:B' text or a pair; None = the whole clip, from frame 1 when frame 0 is the file's
     rest pose (CMU: the converter's T-pose)."""
-    from sim.animate import parse_frames
+    from sim.animate import check_frame_range, parse_frames
 
     n = motion.n_frames
     if isinstance(frames, tuple | list):
         a, b = int(frames[0]), int(frames[1])
-        if not 0 <= a < b <= n:
-            raise InputError(f"frames {a}:{b}: outside the clip, which has frames 0..{n - 1}")
+        check_frame_range(a, b, n, f"frames {a}:{b}")
         return a, b
     a, b = parse_frames(frames, n)
     if frames is None and motion.rest_frame == 0 and n > 1:

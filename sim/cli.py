@@ -136,6 +136,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--mapping", help="JSON joint-name map for BVHs with other joint names")
     p.add_argument(
+        "--strict",
+        action="store_true",
+        help="fail, instead of warning, when a BVH joint maps to nothing or a segment of ours "
+        "is driven by no BVH joint",
+    )
+    p.add_argument(
         "--normals",
         choices=["none", "static", "per_frame"],
         default="none",
@@ -246,12 +252,31 @@ def main(argv: Sequence[str] | None = None) -> int:
     if func is None:
         parser.print_help()
         return 2
+    from sim.commands.runtime import Terminated, raise_on_termination
+
+    raise_on_termination()
     try:
         return func(args)
     except InputError as exc:
         print(f"anatomorph {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:
+        # the disk filled up, a folder vanished, permissions changed while running
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(
+            f"anatomorph {args.command}: error: {where}{exc.strerror or exc}; nothing was "
+            "written under the output name",
+            file=sys.stderr,
+        )
+        return 2
+    except Terminated as exc:
+        print(f"anatomorph {args.command}: {exc}; temporary files removed", file=sys.stderr)
+        return 128 + exc.signum
     except RuntimeError as exc:
+        if type(exc).__module__.startswith("pxr"):
+            # usd-core could not write (full disk, ...): its message is many lines
+            print(f"anatomorph {args.command}: error: {usd_error_line(exc)}", file=sys.stderr)
+            return 2
         # numerical trouble (sim.drive.SimulationError, fitting errors) names frame and part
         if type(exc).__module__.split(".")[0] not in ("sim", "fitting", "scenes", "exports"):
             raise
@@ -260,6 +285,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"anatomorph {args.command}: interrupted", file=sys.stderr)
         return 130
+
+
+def usd_error_line(exc: BaseException) -> str:
+    """One line from a usd-core error (`pxr.Tf.ErrorException` names each error's C++ function
+    and source file before the commentary in quotes): the first error's commentary."""
+    import re
+
+    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+    for line in lines:
+        found = re.search(r" : '(.+)'$", line)
+        if found:
+            return f"usd-core: {found.group(1)}"
+    return f"usd-core: {lines[0] if lines else type(exc).__name__}"
 
 
 if __name__ == "__main__":

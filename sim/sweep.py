@@ -29,7 +29,9 @@ One sweep, `run_sweep(fit, motion, grid, output=OUT)`:
 
 Workers: `concurrent.futures.ProcessPoolExecutor` with the "spawn" start method (this process
 has Warp and MuJoCo loaded; forking a process with their threads is unsafe); `workers=1` runs in
-this process.
+this process. Workers end with the sweep: an exception or SIGTERM in this process terminates
+them, and each worker watches its parent and exits within `PARENT_POLL_S` once the sweep
+process is gone (SIGKILL, a crash), so no orphan keeps computing.
 
 `cluster=ADDRESS` hands the same runs to an existing Dask distributed scheduler
 (`distributed.Client(ADDRESS)`, `client.map`, `as_completed`). Dask rather than Ray: it is pure
@@ -278,18 +280,14 @@ def _slug(varied: Mapping) -> str:
 
 def _load_model(fit: str | os.PathLike, cache_dir: Path):
     """(model, fit file path): a .npz is loaded; a built-in body name is fitted once and
-    cached as CACHE/NAME.fit.npz (`sim.commands.animate.resolve_model`)."""
+    cached in CACHE (`sim.commands.animate.resolve_model`)."""
     from sim.commands.animate import resolve_model
 
     spec = str(fit)
-    if spec.endswith(".npz"):
-        if not Path(spec).is_file():
-            raise InputError(f"{spec}: no such fitted model file")
-        model, _ = resolve_model(spec, cache_dir)
-        return model, Path(spec)
-    cache_dir.mkdir(parents=True, exist_ok=True)
-    model, _ = resolve_model(spec, cache_dir)
-    return model, cache_dir / f"{spec}.fit.npz"
+    if spec.endswith(".npz") and not Path(spec).is_file():
+        raise InputError(f"{spec}: no such fitted model file")
+    model, _, path = resolve_model(spec, cache_dir)
+    return model, path
 
 
 def plan_sweep(
@@ -454,7 +452,26 @@ _PROCESS: dict[str, LoadedContext] = {}
 _PROCESS_LOCK = threading.Lock()
 
 
-def _init_worker(context: RunContext) -> None:
+#: Seconds between a worker's checks that the sweep process that started it still runs.
+PARENT_POLL_S = 0.5
+
+
+def _exit_with_parent(parent_pid: int) -> None:
+    """End this worker process soon after the sweep process `parent_pid` ends, however it
+    ended (SIGKILL included): a daemon thread polls the parent pid, which changes when this
+    process is re-parented."""
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(PARENT_POLL_S)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="parent watchdog", daemon=True).start()
+
+
+def _init_worker(context: RunContext, parent_pid: int | None = None) -> None:
+    if parent_pid is not None:
+        _exit_with_parent(parent_pid)
     _PROCESS.clear()
     _PROCESS[context.token] = load_context(context)
 
@@ -753,7 +770,7 @@ def _run_local(
         max_workers=min(workers, len(pending)),
         mp_context=multiprocessing.get_context("spawn"),
         initializer=_init_worker,
-        initargs=(context,),
+        initargs=(context, os.getpid()),
     )
     try:
         futures = {pool.submit(_pool_task, spec): spec for spec in pending}
@@ -766,10 +783,26 @@ def _run_local(
                 continue
             finished(spec, outcome)
     except BaseException:
-        pool.shutdown(wait=False, cancel_futures=True)
+        # Ctrl-C, SIGTERM (sim.commands.runtime.Terminated), an error: the runs in flight
+        # are given up (their records were never written, so a re-run does them) and the
+        # workers stopped now rather than left computing.
+        _stop_workers(pool)
         raise
     pool.shutdown(wait=True)
     return lost
+
+
+def _stop_workers(pool) -> None:
+    """Cancel what has not started and terminate the worker processes of `pool`."""
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        if process.is_alive():
+            process.terminate()
+    for process in processes:
+        process.join(timeout=5.0)
+        if process.is_alive():
+            process.kill()
 
 
 def _run_cluster(

@@ -65,7 +65,8 @@ def test_demo_runs_end_to_end_and_writes_outputs(tmp_path):
     assert "muscle samples inside skin         100.00 %" in result.stdout
     assert "animate (kinematic): 316 frames at 120 fps" in result.stdout
     assert "usdview" in result.stdout and "Blender" in result.stdout
-    assert (tmp_path / "john.fit.npz").stat().st_size > 1_000_000
+    (cached,) = (tmp_path / ".anatomorph-cache").glob("john-*.fit.npz")
+    assert cached.stat().st_size > 1_000_000
     assert (tmp_path / "john_walk.usdc").stat().st_size > 10_000_000
     assert (tmp_path / "john_walk.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert (tmp_path / "john_fit.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

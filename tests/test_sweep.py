@@ -30,6 +30,7 @@ from fitting.fit import fit_body
 from scenes.body import builtin_body
 from scenes.errors import InputError
 from scenes.mocap import WALK
+from sim.commands.animate import cache_path
 from sim.deformer import SimParams
 from sim.sweep import expand_grid, parse_grid, read_record, run_key, run_sweep
 
@@ -189,7 +190,7 @@ def test_cli_command_on_a_finished_sweep(resumed, fit_path, capsys):
     # the same fit file hash, so the same keys and nothing to compute.
     cache = result.plan.output / "cache"
     cache.mkdir(exist_ok=True)
-    shutil.copyfile(fit_path, cache / "john.fit.npz")
+    shutil.copyfile(fit_path, cache_path("john", cache))
     assert command.run(_namespace(body="john", set=sets, output=str(result.plan.output))) == 0
     assert "0 computed, 8 already done, 0 failed" in capsys.readouterr().out
     with pytest.raises(InputError, match="exactly one"):

@@ -10,75 +10,125 @@ import time
 from pathlib import Path
 
 from scenes.errors import InputError
-from sim.commands.outputs import check_output
+from sim.commands.outputs import check_distinct, check_output
+
+#: Folder, beside a command's output, where fits of built-in bodies are cached.
+CACHE_FOLDER = ".anatomorph-cache"
+
+
+def cache_path(name: str, cache_dir: Path) -> Path:
+    """Where the default-parameter fit of the built-in body `name` is cached in `cache_dir`:
+    NAME-DIGEST.fit.npz, DIGEST from the fit parameters and the anatomorph version, so a cache
+    file is never replaced by a fit made with other parameters or another version."""
+    import hashlib
+    import json
+
+    from fitting.fit import FitParams, fit_params_json
+    from sim.sweep import anatomorph_version
+
+    text = json.dumps(
+        {"params": fit_params_json(FitParams()), "anatomorph": anatomorph_version()},
+        sort_keys=True,
+    )
+    return cache_dir / f"{name}-{hashlib.sha256(text.encode()).hexdigest()[:12]}.fit.npz"
 
 
 def resolve_model(spec: str, cache_dir: Path, progress=None):
     """A FittedModel from a .npz path, or from a built-in body name (fitted with default
-    parameters and cached as CACHE_DIR/NAME.fit.npz; a cache from another version or other
-    parameters is refitted). Returns (model, how) with how in {"loaded", "cached", "fitted"}."""
+    parameters and cached as `cache_path(NAME, cache_dir)`; an unreadable cache file is
+    refitted). Returns (model, how, path) with how in {"loaded", "cached", "fitted"} and path
+    the fit file."""
     from fitting.fit import FitParams, fit_body, fit_params_json
     from fitting.fitted_model import load_fitted_model
     from fitting.npz_io import ContainerError
     from scenes.body import BUILTIN_BODIES, builtin_body
 
     if spec.endswith(".npz"):
-        return load_fitted_model(spec), "loaded"
+        return load_fitted_model(spec), "loaded", Path(spec)
     if spec not in BUILTIN_BODIES:
         raise InputError(
             f"{spec!r} is neither a fitted model (.npz) nor a built-in body "
             f"({', '.join(BUILTIN_BODIES)})"
         )
-    cache = cache_dir / f"{spec}.fit.npz"
+    cache = cache_path(spec, cache_dir)
     wanted = fit_params_json(FitParams())
     if cache.is_file():
         try:
             model = load_fitted_model(cache)
             if model.metadata.get("fit_params") == wanted and model.name == spec:
-                return model, "cached"
+                return model, "cached", cache
         except ContainerError:
             pass
     model = fit_body(builtin_body(spec), FitParams(), progress=progress)
     model.save(cache)
-    return model, "fitted"
+    return model, "fitted", cache
+
+
+def output_paths(args: argparse.Namespace) -> dict[str, Path | None]:
+    """Every file `animate` will write, checked before any work (`sim.commands.outputs`)."""
+    inputs = {"FIT_OR_BODY": args.model if str(args.model).endswith(".npz") else None}
+    inputs |= {"--motion": args.motion, "--mapping": args.mapping}
+    paths: dict[str, Path | None] = {
+        "-o": check_output(args.output, (".usdc", ".usda"), inputs, "-o")
+    }
+    if args.summary_json:
+        paths["--summary-json"] = check_output(
+            args.summary_json, (".json",), inputs, "--summary-json"
+        )
+    if args.gif:
+        from exports.contact_sheet import mp4_available
+
+        paths["--gif"] = check_output(args.gif, (".gif", ".mp4"), inputs, "--gif")
+        if paths["--gif"].suffix == ".mp4" and not mp4_available():
+            # written as a GIF of the same name (see exports.contact_sheet.write_animation)
+            check_output(paths["--gif"].with_suffix(".gif"), (".gif",), inputs, "--gif")
+    check_distinct(paths.items())
+    return paths
 
 
 def run(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
     from sim.animate import animate
+    from sim.commands.progress import Progress
     from sim.commands.runtime import quiet_warp
     from sim.commands.settings import apply_settings, parse_assignments
     from sim.deformer import SimParams
 
-    output = check_output(args.output, (".usdc", ".usda"))
+    paths = output_paths(args)
+    output = paths["-o"]
     params = apply_settings(SimParams(), parse_assignments(args.set))
     motion = Path(args.motion)
     if not motion.is_file():
         raise InputError(f"{motion}: no such BVH file")
     quiet_warp()
     start = time.perf_counter()
-    model, how = resolve_model(args.model, output.parent if str(output.parent) else Path("."))
+    folder = output.parent if str(output.parent) else Path(".")
+    model, how, fit_path = resolve_model(args.model, folder / CACHE_FOLDER)
+    if how != "loaded":
+        beside = folder / f"{args.model}.fit.npz"
+        note = f"built-in body {args.model} fitted with default parameters ({how}: {fit_path})"
+        if beside.is_file():
+            note += (
+                f"; {beside} is left untouched (a fit of yours? give its path instead of "
+                f"{args.model!r} to animate it)"
+            )
+        print(f"anatomorph animate: {note}", file=sys.stderr)
     fit_seconds = time.perf_counter() - start
-    bar = tqdm(desc="animate", unit="frame", file=sys.stderr, disable=None)
-
-    def progress(done: int, total: int) -> None:
-        bar.total = total
-        bar.update(done - bar.n)
-
-    result = animate(
-        model,
-        motion,
-        output,
-        mode=args.mode,
-        frames=args.frames,
-        sim_params=params,
-        mapping=args.mapping,
-        metadata={"fit": args.model, "fit_source": how},
-        progress=progress,
-        normals=None if args.normals == "none" else args.normals,
-    )
-    bar.close()
+    bar = Progress("animate", "frame")
+    with bar:
+        result = animate(
+            model,
+            motion,
+            output,
+            mode=args.mode,
+            frames=args.frames,
+            sim_params=params,
+            mapping=args.mapping,
+            metadata={"fit": str(fit_path), "fit_source": how},
+            progress=bar.update_to,
+            normals=None if args.normals == "none" else args.normals,
+            strict=bool(getattr(args, "strict", False)),
+            warn=lambda line: print(f"anatomorph animate: warning: {line}", file=sys.stderr),
+        )
     wall = time.perf_counter() - start
     s = result.seconds
     print(
@@ -108,9 +158,10 @@ def run(args: argparse.Namespace) -> int:
     if args.summary_json:
         from scenes.atomic import write_text_atomic
 
-        write_text_atomic(args.summary_json, json.dumps(result.as_dict(), indent=1) + "\n")
+        summary = {"written_by": "anatomorph", **result.as_dict()}
+        write_text_atomic(paths["--summary-json"], json.dumps(summary, indent=1) + "\n")
     if args.gif:
-        write_gif(output, Path(args.gif), result.first_frame, result.frames, result.fps)
+        write_gif(output, paths["--gif"], result.first_frame, result.frames, result.fps)
     print(
         f"open it: usdview {output} | Blender: File > Import > Universal Scene Description | "
         "Omniverse: open the file"

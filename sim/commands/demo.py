@@ -20,7 +20,7 @@ def run(args: argparse.Namespace) -> int:
     from fitting.criteria import format_criteria_table
     from scenes.mocap import WALK
     from sim.animate import animate
-    from sim.commands.animate import resolve_model
+    from sim.commands.animate import CACHE_FOLDER, resolve_model
     from sim.commands.runtime import quiet_warp
 
     quiet_warp()
@@ -29,9 +29,9 @@ def run(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     print("anatomorph demo: john (MakeHuman) + CMU walk (subject 7, trial 1) -> USD", flush=True)
 
-    model, how = resolve_model("john", out)
+    model, how, fit_path = resolve_model("john", out / CACHE_FOLDER)
     fit_s = time.perf_counter() - start
-    print(f"\nfit: {how} ({fit_s:.1f} s) -> {out / 'john.fit.npz'}")
+    print(f"\nfit: {how} ({fit_s:.1f} s) -> {fit_path}")
     for line in format_criteria_table(model.metadata["criteria"]).splitlines():
         print("   " + line)
     fit_png = fit_picture(model, out / "john_fit.png")

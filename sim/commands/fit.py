@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
 from scenes.atomic import write_text_atomic
 from scenes.errors import InputError
-from sim.commands.outputs import check_output
+from sim.commands.outputs import check_distinct, check_output
 
 
 def _write_json_atomically(path: Path, payload: dict) -> None:
@@ -28,48 +27,64 @@ def load_body(args: argparse.Namespace):
     return load_user_body(args.skin, args.skeleton)
 
 
-def run(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
+def output_paths(args: argparse.Namespace) -> dict[str, Path | None]:
+    """Every file `fit` will write, checked before any work (`sim.commands.outputs`):
+    the model, its MJCF (NAME.xml), the fit picture (NAME.png) and the report."""
+    inputs = {"--skin": args.skin, "--skeleton": args.skeleton}
+    output = check_output(args.output, (".npz",), inputs, "-o")
+    stem = output.name.removesuffix(".npz").removesuffix(".fit")
+    paths = {"-o": output, "MJCF": None, "picture": None, "--report": None}
+    if not args.no_mjcf:
+        paths["MJCF"] = check_output(
+            output.with_name(stem + ".xml"), (".xml",), inputs, "MJCF (--no-mjcf skips it)"
+        )
+    if not args.no_picture:
+        paths["picture"] = check_output(
+            output.with_name(stem + ".png"),
+            (".png",),
+            inputs,
+            "fit picture (--no-picture skips it)",
+        )
+    if args.report:
+        paths["--report"] = check_output(args.report, (".json",), inputs, "--report")
+    check_distinct(paths.items())
+    return paths
 
+
+def run(args: argparse.Namespace) -> int:
     from fitting.fit import STAGES, FitParams, fit_body
+    from sim.commands.progress import Progress
     from sim.commands.runtime import quiet_warp
     from sim.commands.settings import apply_settings, parse_assignments
 
-    output = check_output(args.output, (".npz",))
-    report_path = check_output(args.report, (".json",)) if args.report else None
+    paths = output_paths(args)
+    output, mjcf, picture, report_path = paths.values()
     params = apply_settings(FitParams(), parse_assignments(args.set))
     quiet_warp()
     start = time.perf_counter()
     body = load_body(args)
-    bar = tqdm(total=len(STAGES), desc="fit", unit="stage", file=sys.stderr, disable=None)
+    bar = Progress("fit", "stage", total=len(STAGES))
 
     def progress(stage: str) -> None:
-        if bar.n < STAGES.index(stage):
-            bar.update(STAGES.index(stage) - bar.n)
-        bar.set_postfix_str(stage)
+        bar.update_to(max(bar.done, STAGES.index(stage)))
+        bar.note(stage)
 
-    model = fit_body(body, params, progress=progress)
-    bar.update(len(STAGES) - bar.n)
-    bar.close()
+    with bar:
+        model = fit_body(body, params, progress=progress)
+        bar.update_to(len(STAGES))
     from fitting.criteria import format_criteria_table
 
-    mjcf = None
-    if not args.no_mjcf:
+    if mjcf is not None:
         from sim.articulated import articulated_from_fitted
 
-        mjcf = output.with_suffix("").with_suffix(".xml")
-        if output.name.endswith(".fit.npz"):
-            mjcf = output.with_name(output.name[: -len(".fit.npz")] + ".xml")
         articulated_from_fitted(model).save_mjcf(mjcf)
     model.save(output)
-    picture = None
-    if not args.no_picture:
+    if picture is not None:
         from exports.render import fit_picture
 
-        picture = output.with_name(output.name.removesuffix(".npz").removesuffix(".fit") + ".png")
         fit_picture(model, picture)
     if report_path:
-        _write_json_atomically(report_path, model.metadata)
+        _write_json_atomically(report_path, {"written_by": "anatomorph", **model.metadata})
     seconds = model.metadata["stage_seconds"]
     print(f"fitted {body.name}: {len(model.muscle_names)} muscles, {len(model.bone_names)} bones")
     print("stage seconds: " + ", ".join(f"{k} {v:.2f}" for k, v in seconds.items()))

@@ -22,3 +22,27 @@ def quiet_warp() -> None:
         os.dup2(saved, 2)
         os.close(saved)
         os.close(devnull)
+
+
+class Terminated(BaseException):
+    """Raised in the main thread when the process gets SIGTERM or SIGHUP, so `with` blocks
+    and `finally` clauses run (temporary files removed, worker processes stopped) before the
+    command exits with 128 + the signal number. A BaseException, like KeyboardInterrupt, so
+    `except Exception` handlers do not swallow it."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(f"terminated by signal {signum}")
+        self.signum = signum
+
+
+def raise_on_termination() -> None:
+    """Turn SIGTERM and SIGHUP into `Terminated` for the rest of the process (main thread)."""
+    import signal
+
+    def handler(signum, _frame):
+        raise Terminated(signum)
+
+    for name in ("SIGTERM", "SIGHUP"):
+        sig = getattr(signal, name, None)
+        if sig is not None:
+            signal.signal(sig, handler)
