@@ -100,7 +100,6 @@ def contact_sheet(
 def png_bytes(image: np.ndarray) -> bytes:
     """The PNG encoding of an (H, W, 3) uint8 image."""
     from PIL import Image
-
     from PIL.PngImagePlugin import PngInfo
 
     info = PngInfo()

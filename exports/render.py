@@ -563,14 +563,34 @@ class StageReader:
     transforms). Topology and colours are read once."""
 
     def __init__(self, path: str | os.PathLike) -> None:
-        from pxr import Usd, UsdGeom
+        from pxr import Usd
 
         self.path = Path(path)
         if not self.path.is_file():
             raise InputError(f"{self.path}: no such file")
-        stage = Usd.Stage.Open(str(self.path))
+        try:
+            stage = Usd.Stage.Open(str(self.path))
+        except Exception as exc:  # pxr.Tf.ErrorException: truncated, not USD, unreadable
+            first = next((ln.strip() for ln in str(exc).splitlines() if ln.strip()), "")
+            detail = first.rpartition(" : ")[2].strip("'") or type(exc).__name__
+            raise InputError(
+                f"{self.path}: usd-core cannot open it as a USD stage ({detail})"
+            ) from None
         if stage is None:
             raise InputError(f"{self.path}: usd-core cannot open it as a USD stage")
+        try:
+            self._read(stage)
+        except InputError:
+            raise
+        except Exception as exc:  # Tf errors, None attributes, bad shapes of a damaged file
+            raise InputError(
+                f"{self.path}: not a readable anatomorph stage ({type(exc).__name__}: "
+                f"{str(exc).splitlines()[0][:200] if str(exc) else 'damaged data'})"
+            ) from None
+
+    def _read(self, stage) -> None:
+        from pxr import Usd, UsdGeom
+
         self.stage = stage
         skin = stage.GetPrimAtPath("/Body/Skin")
         if not skin or not skin.IsA(UsdGeom.Mesh):
@@ -613,9 +633,11 @@ class StageReader:
         return list(np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(int))
 
     def _triangles(self, mesh) -> np.ndarray:
-        counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get())
-        idx = np.asarray(mesh.GetFaceVertexIndicesAttr().Get(), dtype=np.int64)
+        counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get() or [], dtype=np.int64)
+        idx = np.asarray(mesh.GetFaceVertexIndicesAttr().Get() or [], dtype=np.int64)
         where = f"{self.path}: {mesh.GetPath()}"
+        if counts.ndim != 1 or idx.ndim != 1 or counts.sum() != len(idx):
+            raise InputError(f"{where}: faceVertexCounts and faceVertexIndices disagree")
         if counts.size == 0:
             return np.zeros((0, 3), dtype=np.int64)
         if (counts == 3).all():
@@ -645,10 +667,21 @@ class StageReader:
             )
         return float(frame)
 
+    def _points(self, mesh, t: float, faces: np.ndarray) -> np.ndarray:
+        """(V, 3) points of `mesh` at time `t`, checked against its triangles."""
+        pts = np.asarray(mesh.GetPointsAttr().Get(t) or [], dtype=np.float64)
+        if pts.ndim != 2 or pts.shape[1:] != (3,) or (len(faces) and faces.max() >= len(pts)):
+            raise InputError(
+                f"{self.path}: {mesh.GetPath()} has no usable points at frame {t:g} "
+                "(a damaged or truncated stage?)"
+            )
+        if not np.isfinite(pts).all():
+            raise InputError(f"{self.path}: {mesh.GetPath()}: NaN or inf points at frame {t:g}")
+        return pts
+
     def skin_points(self, frame: float) -> np.ndarray:
         """(V, 3) skin points at `frame`, metres."""
-        pts = self._skin.GetPointsAttr().Get(self.check_frame(frame))
-        return np.asarray(pts, dtype=np.float64)
+        return self._points(self._skin, self.check_frame(frame), self.skin_faces)
 
     def meshes(self, frame: float, skin_opacity: float = 0.35) -> list[SceneMesh]:
         """The stage's meshes at `frame` (skin as in `fitted_scene`)."""
@@ -657,7 +690,7 @@ class StageReader:
         t = self.check_frame(frame)
         out = []
         for m, faces, color in self._muscles:
-            pts = np.asarray(m.GetPointsAttr().Get(t), dtype=np.float64)
+            pts = self._points(m, t, faces)
             out.append(SceneMesh(pts, faces, color, 1.0, str(m.GetPath())))
         if self._bones:
             cache = UsdGeom.XformCache(t)

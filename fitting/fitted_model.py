@@ -166,6 +166,22 @@ def load_fitted_model(path: str | os.PathLike) -> FittedModel:
     """Read a `FittedModel` saved by `FittedModel.save`. A file of another format version, a
     corrupted or truncated file raises `fitting.npz_io.ContainerError` naming the file."""
     header, arrays = load_container(path, format_name=FORMAT_NAME, version=FORMAT_VERSION)
+    try:
+        return _from_header(header, arrays)
+    except (KeyError, TypeError, ValueError, IndexError) as exc:
+        from fitting.npz_io import ContainerError
+
+        what = f"missing {exc}" if isinstance(exc, KeyError) else str(exc).splitlines()[0]
+        raise ContainerError(
+            f"{path}: not a complete fitted model ({what}); re-create it with `anatomorph fit`"
+        ) from None
+
+
+def _from_header(header: dict, arrays: dict[str, np.ndarray]) -> FittedModel:
+    for key in ("name", "source", "metadata"):
+        header[key]
+    if not isinstance(header["metadata"], dict):
+        raise TypeError("field 'metadata' is not an object")
     tuples = {
         k: tuple(header[k])
         for k in (
@@ -182,14 +198,53 @@ def load_fitted_model(path: str | os.PathLike) -> FittedModel:
         from fitting.anchoring import Anchors
 
         anchors = Anchors.from_arrays(arrays)
-    return FittedModel(
-        name=header["name"],
-        source=header["source"],
+    model = FittedModel(
+        name=str(header["name"]),
+        source=str(header["source"]),
         metadata=header["metadata"],
         anchors=anchors,
         **tuples,
         **{f: arrays[f] for f in _ARRAY_FIELDS},
     )
+    check_consistent(model)
+    return model
+
+
+def check_consistent(model: FittedModel) -> None:
+    """ValueError naming the first disagreement between the name lists and the array shapes
+    of `model` (a hand-edited header, arrays from another model)."""
+    from scenes.skeleton import JOINT_NAMES
+
+    for field_name in ("joint_names", "bone_names", "bone_bodies", "muscle_names"):
+        values = getattr(model, field_name)
+        if not all(isinstance(v, str) for v in values):
+            raise ValueError(f"'{field_name}' holds something other than names")
+    if model.joint_names != JOINT_NAMES:
+        raise ValueError("'joint_names' are not the 31 cmu_mb joints")
+    j, b, m = len(model.joint_names), len(model.bone_names), len(model.muscle_names)
+    expected = {
+        "joint_parents": (j,),
+        "joint_heads": (j, 3),
+        "joint_tails": (j, 3),
+        "bone_segments": (b,),
+        "bone_vertex_offsets": (b + 1,),
+        "bone_face_offsets": (b + 1,),
+        "site_offsets": (m + 1,),
+        "pcsa_radii": (m,),
+        "rest_lengths": (m,),
+        "map_axial_scale": (len(model.map_names),),
+    }
+    for name, shape in expected.items():
+        if np.shape(getattr(model, name)) != shape:
+            raise ValueError(
+                f"array {name!r} has shape {np.shape(getattr(model, name))}, "
+                f"expected {shape} from the names in the header"
+            )
+    if len(model.bone_bodies) != b or len(model.muscle_groups) != m:
+        raise ValueError("'bone_bodies' / 'muscle_groups' do not match the bones / muscles")
+    if np.shape(model.slice_centres)[:1] != (m,):
+        raise ValueError("array 'slice_centres' does not match the muscles")
+    model.skeleton  # noqa: B018 - checks the parent order
 
 
 def replace(model: FittedModel, **changes: Any) -> FittedModel:

@@ -85,6 +85,8 @@ def load_container(
             if HEADER_KEY not in npz.files:
                 raise ContainerError(f"{path}: not an anatomorph {format_name} file (no header)")
             header = json.loads(npz[HEADER_KEY].tobytes().decode("utf-8"))
+            if not isinstance(header, dict):
+                raise ContainerError(f"{path}: corrupted header (not a JSON object)")
             if header.get("format") != format_name:
                 raise ContainerError(
                     f"{path}: format {header.get('format')!r}, expected {format_name!r}"
@@ -94,7 +96,14 @@ def load_container(
                     f"{path}: format version {header.get('version')}, this anatomorph reads "
                     f"version {version}; re-create the file with this version"
                 )
-            expected = header["arrays"]
+            expected = header.get("arrays")
+            if not isinstance(expected, dict) or not all(
+                isinstance(info, dict) and {"dtype", "shape", "sha256"} <= set(info)
+                for info in expected.values()
+            ):
+                raise ContainerError(f"{path}: corrupted header (no valid 'arrays' table)")
+            if not isinstance(header.get("metadata"), dict):
+                raise ContainerError(f"{path}: corrupted header (no 'metadata' object)")
             present = set(npz.files) - {HEADER_KEY}
             if present != set(expected):
                 missing = sorted(set(expected) - present)
@@ -112,8 +121,8 @@ def load_container(
                 arrays[name] = array
     except ContainerError:
         raise
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as exc:
+        raise ContainerError(f"{path}: corrupted header ({exc})") from None
     except (zipfile.BadZipFile, ValueError, KeyError, OSError, EOFError) as exc:
         raise ContainerError(f"{path}: corrupted or not an npz file ({exc})") from None
-    except json.JSONDecodeError as exc:
-        raise ContainerError(f"{path}: corrupted header ({exc})") from None
     return header["metadata"], arrays

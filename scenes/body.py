@@ -66,6 +66,27 @@ UNITS_M: dict[str, float] = {"m": 1.0, "dm": 0.1, "cm": 0.01, "mm": 0.001}
 LEAF_TAIL_FRACTION = 0.5
 #: Influences per vertex of the fallback weights for user skins.
 FALLBACK_INFLUENCES = 2
+#: The landmarks the fit places digit bones on (`fitting.digits`): with any landmark given,
+#: all of these are required.
+DIGIT_LANDMARKS: tuple[str, ...] = tuple(
+    name
+    for side in ("l", "r")
+    for name in (
+        f"joint-{side}-hand",
+        *(f"joint-{side}-finger-{n}-{k}" for n in range(1, 6) for k in range(1, 5)),
+        f"joint-{side}-toe-3-1",
+        f"joint-{side}-toe-3-4",
+    )
+)
+#: A digit landmark may lie this far outside the skin (fingertip joint cubes touch it), m.
+LANDMARK_OUTSIDE_M = 0.01
+#: Plausible heights of a body (the skin's vertical extent after `unit`), m.
+HEIGHT_RANGE_M = (0.3, 3.0)
+#: The joints' vertical spread over the skin's height (0.9 on the built-in bodies).
+JOINT_SPREAD_RANGE = (0.5, 1.2)
+#: The skin's vertical extent over its largest horizontal one must be at least this (a T-pose
+#: spans about its height; a Y-up mesh declared Z up spans its depth vertically).
+MIN_UPRIGHT_RATIO = 0.6
 
 #: Built-in bodies: one-line description and MakeHuman macro parameters (see scenes.makehuman).
 BUILTIN_BODIES: dict[str, dict] = {
@@ -296,10 +317,15 @@ def check_skin(vertices: np.ndarray, faces: np.ndarray, where: str) -> np.ndarra
 
 
 def _xyz(value, where: str) -> np.ndarray:
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        arr = None
+    arr = None
+    numbers = isinstance(value, list | tuple) and all(
+        isinstance(x, int | float) and not isinstance(x, bool) for x in value
+    )
+    if numbers:  # JSON true/false/strings are not coordinates
+        try:
+            arr = np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError, OverflowError):
+            arr = None
     if arr is None or arr.shape != (3,) or not np.all(np.isfinite(arr)):
         raise SkinError(f"{where}: expected a list of 3 finite numbers, got {value!r}")
     return arr
@@ -334,8 +360,14 @@ def read_skeleton_json(path: str | Path) -> dict:
         data = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise SkinError(f"{path}: skeleton file not found") from None
+    except IsADirectoryError:
+        raise SkinError(f"{path}: is a folder, expected a skeleton JSON file") from None
+    except OSError as exc:
+        raise SkinError(f"{path}: cannot read the skeleton file ({exc.strerror})") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise SkinError(f"{path}: not valid JSON ({exc})") from None
+    except RecursionError:
+        raise SkinError(f"{path}: not valid JSON (nested too deeply)") from None
     if not isinstance(data, dict):
         raise SkinError(f"{path}: expected a JSON object at the top level")
     allowed = {"format", "version", "unit", "up", "joints", "name", "landmarks"}
@@ -389,6 +421,21 @@ def read_skeleton_json(path: str | Path) -> dict:
     landmarks = data.get("landmarks", {})
     if not isinstance(landmarks, dict):
         raise SkinError(f"{path}: field 'landmarks': expected an object of name -> [x, y, z]")
+    if landmarks:
+        from scenes.makehuman import load_asset
+
+        known = set(load_asset().joint_groups)
+        unknown = sorted(set(landmarks) - known)
+        missing = [n for n in DIGIT_LANDMARKS if n not in landmarks]
+        if unknown or missing:
+            parts = [f"missing {', '.join(missing[:10])}"] if missing else []
+            parts += [f"unknown {', '.join(unknown[:10])}"] if unknown else []
+            raise SkinError(
+                f"{path}: field 'landmarks': {'; '.join(parts)}; landmarks are MakeHuman "
+                f"joint-cube names, and with any given the {len(DIGIT_LANDMARKS)} hand, "
+                "finger and toe ones are required (joint-{l,r}-hand, joint-{l,r}-finger-N-K "
+                "for N, K = 1..4... see README; a template from `save_skeleton_json` has them)"
+            )
     points = {k: _xyz(v, f"{path}: landmarks.{k}") for k, v in landmarks.items()}
     return {"unit_m": unit_m, "up": up, "heads": heads, "tails": tails, "landmarks": points}
 
@@ -483,20 +530,85 @@ def nearest_bone_weights(
     return idx, w.astype(np.float32)
 
 
+#: Mesh formats a skin may come in (suffix -> name), all read by trimesh.
+MESH_FORMATS = {".obj": "OBJ", ".ply": "PLY", ".stl": "STL", ".glb": "GLB", ".gltf": "glTF"}
+MESH_FORMATS |= {".off": "OFF"}
+
+
 def _load_mesh(mesh_path: Path) -> tuple[np.ndarray, np.ndarray]:
     import trimesh
 
+    if mesh_path.is_dir():
+        raise SkinError(f"{mesh_path}: is a folder, expected a mesh file")
     if not mesh_path.is_file():
         raise SkinError(f"{mesh_path}: mesh file not found")
+    kind = MESH_FORMATS.get(mesh_path.suffix.lower())
+    if kind is None:
+        raise SkinError(
+            f"{mesh_path}: unknown mesh format {mesh_path.suffix or '(no suffix)'!r}; expected "
+            + ", ".join(sorted(MESH_FORMATS))
+        )
     try:
         loaded = trimesh.load(str(mesh_path), force="mesh", process=False)
     except Exception as exc:  # trimesh raises many types for unreadable files
-        raise SkinError(f"{mesh_path}: trimesh cannot read this mesh ({exc})") from None
+        # (random bytes in an .obj make it guess a text encoding and fail on that)
+        detail = "" if isinstance(exc, ImportError) else f": {str(exc).splitlines()[0][:200]}"
+        raise SkinError(
+            f"{mesh_path}: not a readable {kind} mesh (trimesh cannot parse it{detail})"
+        ) from None
     vertices = np.asarray(getattr(loaded, "vertices", np.zeros((0, 3))), dtype=np.float64)
     faces = np.asarray(getattr(loaded, "faces", np.zeros((0, 3))), dtype=np.int64)
     if faces.ndim != 2 or (len(faces) and faces.shape[1] != 3):
         raise SkinError(f"{mesh_path}: expected a triangle mesh")
     return vertices.reshape(-1, 3), faces.reshape(-1, 3)
+
+
+def _unit_hint(height_m: float, unit_m: float) -> str:
+    """The `unit` that would make a skin `height_m` tall (read with `unit_m`) about 1.7 m."""
+    raw = height_m / unit_m
+    best = min(UNITS_M, key=lambda u: abs(math.log(raw * UNITS_M[u] / 1.7)))
+    return f"; with 'unit': {best!r} it would be {raw * UNITS_M[best]:.3g} m"
+
+
+def check_scale_and_axes(
+    vertices: np.ndarray, heads: np.ndarray, spec: dict, mesh_path: Path, skeleton_path: Path
+) -> None:
+    """Cheap checks (before any fitting) that the skin and the skeleton are in the same unit,
+    the unit is right and Z is up: SkinError saying which looks wrong and what to set."""
+    lo, hi = vertices.min(axis=0), vertices.max(axis=0)
+    extent = hi - lo
+    height = float(extent[2])
+    horizontal = float(max(extent[0], extent[1]))
+    other = "Y" if spec["up"] == "Z" else "Z"
+    wrong_up = (
+        f"{skeleton_path}: field 'up': with 'up' {spec['up']!r} the body does not stand along "
+        f"Z (skin {extent[0]:.3g} x {extent[1]:.3g} x {height:.3g} m in x, y, z"
+    )
+    if height < MIN_UPRIGHT_RATIO * horizontal:
+        raise SkinError(f"{wrong_up}); is the file {other}-up? then set 'up': {other!r}")
+    spread = float(np.ptp(heads[:, 2]))
+    ratio = height / spread if spread > 0 else math.inf
+    lo_r, hi_r = JOINT_SPREAD_RANGE
+    if not (1.0 / hi_r <= ratio <= 1.0 / lo_r):
+        raise SkinError(
+            f"{mesh_path.name} and {skeleton_path.name}: the joints span {spread:.3g} m "
+            f"vertically but the skin {height:.3g} m (x{ratio:.3g}; a body's joints span about "
+            "0.9 of its height): are the mesh and the skeleton positions in the same unit and "
+            "axes? Both are read with the JSON's 'unit' and 'up'"
+        )
+    if not (HEIGHT_RANGE_M[0] <= height <= HEIGHT_RANGE_M[1]):
+        raise SkinError(
+            f"{skeleton_path}: field 'unit': the skin {mesh_path.name} is {height:.3g} m tall "
+            f"with 'unit' {spec['unit_m']:g} m, expected {HEIGHT_RANGE_M[0]:g} to "
+            f"{HEIGHT_RANGE_M[1]:g} m{_unit_hint(height, spec['unit_m'])}"
+        )
+    head = heads[JOINT_INDEX["Head"], 2]
+    feet = max(heads[JOINT_INDEX["LeftFoot"], 2], heads[JOINT_INDEX["RightFoot"], 2])
+    if not head > heads[JOINT_INDEX["Hips"], 2] > feet:
+        raise SkinError(
+            f"{wrong_up}, the head not above the hips above the feet); is the file upside "
+            f"down or {other}-up?"
+        )
 
 
 def load_user_body(
@@ -525,6 +637,7 @@ def load_user_body(
     given = _to_canonical(spec["tails"], spec["unit_m"], spec["up"])
     tails = np.where(np.isnan(given), default_tails(heads), given)
 
+    check_scale_and_axes(vertices, heads, spec, mesh_path, skeleton_json_path)
     dist = signed_distance(vertices, faces, heads)
     outside = np.flatnonzero(~(dist < 0.0))
     if len(outside):
@@ -539,6 +652,16 @@ def load_user_body(
         k: _to_canonical(np.asarray(v)[None], spec["unit_m"], spec["up"])[0]
         for k, v in spec["landmarks"].items()
     }
+    if landmarks:
+        digits = [n for n in DIGIT_LANDMARKS if n in landmarks]
+        far = signed_distance(vertices, faces, np.array([landmarks[n] for n in digits]))
+        bad = np.flatnonzero(~(far <= LANDMARK_OUTSIDE_M))
+        if len(bad):
+            listed = ", ".join(f"{digits[i]} ({far[i]:.3f} m outside)" for i in bad[:8])
+            raise SkinError(
+                f"{skeleton_json_path}: landmark(s) outside the skin {mesh_path.name} by more "
+                f"than {LANDMARK_OUTSIDE_M:g} m: {listed}"
+            )
     return Body(
         name=name or mesh_path.stem,
         vertices=vertices,

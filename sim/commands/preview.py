@@ -11,13 +11,14 @@ from __future__ import annotations
 
 import argparse
 import itertools
-import sys
+import math
 from pathlib import Path
 
 from scenes.errors import InputError
 
 DEFAULT_FRAME_COUNT = 6
 OUTPUT_SUFFIXES = (".png", ".gif", ".mp4")
+STAGE_SUFFIXES = (".usdc", ".usda", ".usd")
 
 
 def parse_frames(text: str | None, start: float, end: float) -> list[int]:
@@ -53,15 +54,21 @@ def parse_frames(text: str | None, start: float, end: float) -> list[int]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
-    from exports.contact_sheet import contact_sheet, write_animation, write_png
+    from exports.contact_sheet import contact_sheet, mp4_available, write_animation, write_png
     from exports.render import VIEWS, StageReader, render_stage_frames
+    from sim.commands.outputs import check_output
+    from sim.commands.progress import Progress
     from sim.commands.runtime import quiet_warp
 
-    output = Path(args.output)
-    if output.suffix.lower() not in OUTPUT_SUFFIXES:
-        raise InputError(f"{output}: expected a .png, .gif or .mp4 file name")
+    stage = Path(args.stage)
+    if stage.suffix.lower() not in STAGE_SUFFIXES:
+        raise InputError(
+            f"{stage}: expected a USD stage written by `anatomorph animate` "
+            f"({', '.join(STAGE_SUFFIXES)})"
+        )
+    output = check_output(args.output, OUTPUT_SUFFIXES, {"STAGE": stage}, "-o")
+    if output.suffix == ".mp4" and not mp4_available():
+        check_output(output.with_suffix(".gif"), (".gif",), {"STAGE": stage}, "-o")
     width, height = int(args.width), int(args.height)
     if not (16 <= width <= 8192 and 16 <= height <= 8192):
         raise InputError(f"--width/--height: expected 16..8192 pixels, got {width} x {height}")
@@ -71,32 +78,36 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--view: expected one of {', '.join(VIEWS)}, got {view!r}")
     if not 0.0 <= opacity <= 1.0:
         raise InputError(f"--skin-opacity: expected a number in [0, 1], got {opacity:g}")
+    columns = getattr(args, "columns", None)
+    if columns is not None and not 1 <= columns <= 64:
+        raise InputError(f"--columns: expected 1 to 64 pictures per row, got {columns}")
+    speed = getattr(args, "fps", None)
+    if speed is not None and not (math.isfinite(speed) and 0.1 <= speed <= 1000.0):
+        raise InputError(f"--fps: expected 0.1 to 1000 pictures per second, got {speed:g}")
     quiet_warp()
-    reader = StageReader(args.stage)
+    reader = StageReader(stage)
     frames = parse_frames(getattr(args, "frames", None), reader.start, reader.end)
     for f in frames:
         reader.check_frame(f)
-    bar = tqdm(total=len(frames), desc="preview", unit="frame", file=sys.stderr, disable=None)
-    images = render_stage_frames(
-        reader,
-        frames,
-        view,
-        width,
-        height,
-        opacity,
-        follow=not getattr(args, "fixed_camera", False),
-        progress=lambda _: bar.update(1),
-    )
-    bar.close()
+    with Progress("preview", "frame", total=len(frames)) as bar:
+        images = render_stage_frames(
+            reader,
+            frames,
+            view,
+            width,
+            height,
+            opacity,
+            follow=not getattr(args, "fixed_camera", False),
+            progress=lambda _: bar.update_to(bar.done + 1),
+        )
     fps = reader.fps
     if output.suffix.lower() == ".png":
         labels = [f"frame {f}  ({(f - reader.start) / fps:.2f} s)" for f in frames]
         title = f"{Path(args.stage).name}: {reader.body or 'body'}, {view} view"
-        sheet = contact_sheet(images, labels, getattr(args, "columns", None), title=title)
+        sheet = contact_sheet(images, labels, columns, title=title)
         written = write_png(output, sheet)
         print(f"wrote {written} ({len(frames)} frames, {sheet.shape[1]} x {sheet.shape[0]})")
         return 0
-    speed = getattr(args, "fps", None)
     if speed is None:
         # Evenly spaced frames play at the clip's own speed; others at 10 pictures a second.
         steps = {b - a for a, b in itertools.pairwise(frames)}
