@@ -226,7 +226,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--cluster",
         metavar="ADDRESS",
-        help="hand the runs to a running Dask scheduler (e.g. tcp://127.0.0.1:8786)",
+        help="hand the runs to a running Dask scheduler (e.g. tcp://127.0.0.1:8786); an "
+        "address that does not answer as one within 20 s fails",
     )
     p.set_defaults(func=_command("sweep"))
 

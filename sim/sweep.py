@@ -659,6 +659,8 @@ def run_sweep(
     t0 = time.perf_counter()
     if workers is not None and (not isinstance(workers, int) or workers < 1):
         raise InputError(f"--workers {workers!r}: expected a whole number >= 1")
+    if cluster is not None:
+        probe_scheduler(cluster)  # before any work, within CLUSTER_TIMEOUT_S
     plan, model, moved = plan_sweep(
         fit,
         motion,
@@ -805,6 +807,44 @@ def _stop_workers(pool) -> None:
             process.kill()
 
 
+#: Seconds a `--cluster` address has to answer as a Dask scheduler.
+CLUSTER_TIMEOUT_S = 20.0
+
+
+def probe_scheduler(address: str, timeout_s: float = CLUSTER_TIMEOUT_S) -> None:
+    """InputError unless a Dask scheduler answers at `address` within `timeout_s` (a
+    `distributed.Client` would wait forever on a port that accepts and then says nothing)."""
+    import asyncio
+
+    from distributed.core import rpc
+
+    async def identity() -> dict:
+        remote = rpc(address, timeout=timeout_s)
+        try:
+            return await remote.identity()
+        finally:
+            await remote.close_rpc()
+
+    try:
+        info = asyncio.run(asyncio.wait_for(identity(), timeout_s))
+    except TimeoutError:
+        raise InputError(
+            f"--cluster {address}: no answer as a Dask scheduler within {timeout_s:g} s"
+        ) from None
+    except (OSError, ValueError, TypeError) as exc:
+        detail = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise InputError(f"--cluster {address}: cannot reach a Dask scheduler ({detail})") from None
+    except Exception as exc:  # a protocol error from something that is not a scheduler
+        raise InputError(
+            f"--cluster {address}: does not answer as a Dask scheduler ({type(exc).__name__})"
+        ) from None
+    kind = info.get("type") if isinstance(info, dict) else None
+    if kind != "Scheduler":
+        raise InputError(
+            f"--cluster {address}: answers as {kind or 'something else'}, not a Dask scheduler"
+        )
+
+
 def _run_cluster(
     address: str,
     context: RunContext,
@@ -818,7 +858,7 @@ def _run_cluster(
         raise InputError("--cluster needs dask[distributed] installed") from None
 
     try:
-        client = Client(address, timeout="20s")
+        client = Client(address, timeout=f"{CLUSTER_TIMEOUT_S:g}s")
     except (OSError, TimeoutError, ValueError) as exc:
         raise InputError(f"--cluster {address}: cannot reach the Dask scheduler ({exc})") from None
     lost: list[tuple[RunSpec, str]] = []

@@ -15,8 +15,8 @@ def run(args: argparse.Namespace) -> int:
     """Arguments: body (built-in body name) or fit (a .fit.npz), motion, set (list of
     "name=v1,v2"), output (folder), workers, frames ("A:B"), mode, usd (bool), cluster
     (Dask scheduler address)."""
-    from tqdm import tqdm
-
+    from sim.commands.outputs import check_output
+    from sim.commands.progress import Progress
     from sim.commands.runtime import quiet_warp
     from sim.sweep import parse_grid, run_sweep, summary_table
 
@@ -26,14 +26,15 @@ def run(args: argparse.Namespace) -> int:
     if fit and not str(fit).endswith(".npz"):
         raise InputError(f"--fit {fit}: expected a .fit.npz file written by `anatomorph fit`")
     output = Path(args.output)
+    if output.exists() and not output.is_dir():
+        raise InputError(f"-o {output}: exists and is not a folder")
+    inputs = {"--fit": fit, "--motion": args.motion}
+    for name, suffix in (("results.csv", ".csv"), ("results.json", ".json")):
+        check_output(output / name, (suffix,), inputs, "-o")
     grid = parse_grid(getattr(args, "set", None))
     quiet_warp()
-    bar = tqdm(desc="sweep", unit="run", file=sys.stderr, disable=None)
-
-    def progress(done: int, total: int) -> None:
-        bar.total = total
-        bar.update(done - bar.n)
-
+    bar = Progress("sweep", "run")
+    progress = bar.update_to
     start = time.perf_counter()
     try:
         result = run_sweep(
