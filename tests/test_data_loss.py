@@ -32,8 +32,9 @@ def _cli(capsys, *args):
 
 
 def _error_line(err):
-    lines = [ln for ln in err.splitlines() if ln.strip()]
-    assert len(lines) == 1, err
+    """The one error line of `err` (progress lines aside)."""
+    lines = [ln for ln in err.splitlines() if ln.startswith("anatomorph ")]
+    assert len(lines) == 1 and "Traceback" not in err, err
     return lines[0]
 
 
@@ -233,8 +234,9 @@ def test_sweep_workers_end_with_their_parent_and_finished_runs_are_kept(
     import psutil
 
     out = tmp_path / "sweep"
-    args = ["sweep", "--fit", john_fit, "--motion", WALK, "-o", out, "--frames", "1:21",
-            "--workers", "2", "--set", "iterations=5,10,20,40,80,160"]  # fmt: skip
+    # runs: LBS, DQS (quick), then three of ours, slower the more iterations
+    args = ["sweep", "--fit", john_fit, "--motion", WALK, "-o", out, "--frames", "1:11",
+            "--workers", "2", "--set", "iterations=5,100,150"]  # fmt: skip
     proc = subprocess.Popen(
         [sys.executable, "-m", "sim.cli", *map(str, args)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -254,9 +256,10 @@ def test_sweep_workers_end_with_their_parent_and_finished_runs_are_kept(
     if sig == signal.SIGTERM:
         assert proc.returncode == 128 + signal.SIGTERM
     done = {p.name: p.read_bytes() for p in runs.glob("[!.]*.json")}
-    assert 1 <= len(done) < 8
-    code, text, err = _cli(capsys, *args)
+    assert 1 <= len(done) < 5
+    rerun = [a if a != "2" else "1" for a in args]  # in this process: no workers to start
+    code, text, err = _cli(capsys, *rerun)
     assert code == 0, err
-    assert f"{8 - len(done)} computed, {len(done)} already done, 0 failed" in text
+    assert f"{5 - len(done)} computed, {len(done)} already done, 0 failed" in text
     after = {p.name: p.read_bytes() for p in runs.glob("[!.]*.json")}
-    assert len(after) == 8 and all(after[name] == data for name, data in done.items())
+    assert len(after) == 5 and all(after[name] == data for name, data in done.items())

@@ -74,17 +74,23 @@ def run(args: argparse.Namespace) -> int:
         bar.update_to(len(STAGES))
     from fitting.criteria import format_criteria_table
 
-    if mjcf is not None:
-        from sim.articulated import articulated_from_fitted
+    new = [p for p in paths.values() if p is not None and not p.exists()]
+    try:
+        if mjcf is not None:
+            from sim.articulated import articulated_from_fitted
 
-        articulated_from_fitted(model).save_mjcf(mjcf)
-    model.save(output)
-    if picture is not None:
-        from exports.render import fit_picture
+            articulated_from_fitted(model).save_mjcf(mjcf)
+        model.save(output)
+        if picture is not None:
+            from exports.render import fit_picture
 
-        fit_picture(model, picture)
-    if report_path:
-        _write_json_atomically(report_path, {"written_by": "anatomorph", **model.metadata})
+            fit_picture(model, picture)
+        if report_path:
+            _write_json_atomically(report_path, {"written_by": "anatomorph", **model.metadata})
+    except BaseException:
+        for path in new:  # no MJCF or picture without its model: all or none of the new files
+            path.unlink(missing_ok=True)
+        raise
     seconds = model.metadata["stage_seconds"]
     print(f"fitted {body.name}: {len(model.muscle_names)} muscles, {len(model.bone_names)} bones")
     print("stage seconds: " + ", ".join(f"{k} {v:.2f}" for k, v in seconds.items()))

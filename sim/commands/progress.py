@@ -64,7 +64,9 @@ class Progress:
         """The plain progress line: done/total, percent, elapsed and estimated time left."""
         elapsed = (now if now is not None else time.monotonic()) - self.start
         parts = [f"{self.desc}: {self.done}"]
-        if self.total:
+        if not self.total and not self.done:
+            parts = [f"{self.desc}: preparing"]
+        elif self.total:
             parts[0] += f"/{self.total} {self.unit}s ({100.0 * self.done / self.total:.0f} %)"
         else:
             parts[0] += f" {self.unit}s"
