@@ -181,13 +181,9 @@ class ArticulatedBody:
             check.body_mass, model.body_mass, rtol=1e-4, atol=1e-9
         ):
             raise RuntimeError("the MJCF written by MjSpec.to_xml does not reload the same model")
-        # marks the file as ours (sim.commands.outputs), after the XML declaration if any
-        head, sep, rest = xml.partition("\n")
-        if head.startswith("<?xml"):
-            xml = f"{head}{sep}<!-- written by anatomorph -->\n{rest}"
-        else:
-            xml = f"<!-- written by anatomorph -->\n{xml}"
-        return write_text_atomic(path, xml)
+        # marks the file as ours (sim.commands.outputs), inside the <mujoco> element
+        head, sep, rest = xml.partition(">")
+        return write_text_atomic(path, f"{head}{sep}\n  <!-- written by anatomorph -->{rest}")
 
 
 # -- rotations -----------------------------------------------------------------------------------

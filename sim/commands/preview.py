@@ -17,6 +17,8 @@ from pathlib import Path
 from scenes.errors import InputError
 
 DEFAULT_FRAME_COUNT = 6
+#: Pictures one preview renders at most.
+MAX_FRAMES = 10_000
 OUTPUT_SUFFIXES = (".png", ".gif", ".mp4")
 STAGE_SUFFIXES = (".usdc", ".usda", ".usd")
 
@@ -40,9 +42,16 @@ def parse_frames(text: str | None, start: float, end: float) -> list[int]:
             step = 1 if len(parts) == 2 or parts[2] is None else parts[2]
             if step <= 0:
                 raise ValueError
-            frames = list(range(a, b, step))
+            span = range(a, b, step)
+            if len(span) > MAX_FRAMES:
+                raise InputError(
+                    f"--frames: {text!r} names {len(span)} frames; at most {MAX_FRAMES}"
+                )
+            frames = list(span)
         else:
             frames = [int(p) for p in text.split(",")]
+            if len(frames) > MAX_FRAMES:
+                raise InputError(f"--frames: {len(frames)} frames; at most {MAX_FRAMES}")
     except ValueError:
         raise InputError(
             f"--frames: expected frame numbers like 0,60,120 or a range start:stop:step, "

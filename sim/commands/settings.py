@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import re
 import typing
 from collections.abc import Sequence
 
@@ -14,7 +15,7 @@ def parse_assignments(items: Sequence[str] | None) -> dict[str, str]:
     out: dict[str, str] = {}
     for item in items or ():
         name, sep, value = item.partition("=")
-        if not sep or not name.strip():
+        if not sep or not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_.]*", name.strip()):
             raise InputError(f"--set {item!r}: expected NAME=VALUE")
         out[name.strip()] = value.strip()
     return out
@@ -24,6 +25,7 @@ def _convert(name: str, value: str, kind) -> object:
     """Convert text to the field type `kind` (bool, int, float, str, or dict[str, float] written
     as `key:number,key:number`)."""
     expected = getattr(kind, "__name__", str(kind))
+    shown = value if value.isprintable() else repr(value)
     try:
         if kind is bool:
             flags = {"1": True, "true": True, "yes": True, "on": True}
@@ -41,7 +43,7 @@ def _convert(name: str, value: str, kind) -> object:
                 out[key.strip()] = float(number)
             return out
     except (KeyError, ValueError):
-        raise InputError(f"--set {name}={value}: expected {expected}") from None
+        raise InputError(f"--set {name}={shown}: expected {expected}") from None
     raise InputError(f"--set {name}: a parameter of type {kind} cannot be set from the CLI")
 
 
