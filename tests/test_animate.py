@@ -190,15 +190,15 @@ def test_a_cached_fit_with_other_anchoring_defaults_is_refitted(john, tmp_path):
     import dataclasses
 
     from fitting.fit import FitParams, fit_params_json
-    from sim.commands.animate import resolve_model
+    from sim.commands.animate import cache_path, resolve_model
 
     model, _ = john
     assert model.metadata["fit_params"] == fit_params_json(FitParams())
     assert "blend_width" in model.metadata["fit_params"]["anchoring"]
-    model.save(tmp_path / "john.fit.npz")
+    model.save(cache_path("john", tmp_path))
     assert resolve_model("john", tmp_path)[1] == "cached"
     old = {k: v for k, v in model.metadata["fit_params"].items() if k != "anchoring"}
     stale = dataclasses.replace(model, metadata=model.metadata | {"fit_params": old})
-    stale.save(tmp_path / "john.fit.npz")
-    refit, how = resolve_model("john", tmp_path)
+    stale.save(cache_path("john", tmp_path))
+    refit, how, _ = resolve_model("john", tmp_path)
     assert how == "fitted" and refit.metadata["fit_params"] == fit_params_json(FitParams())

@@ -200,6 +200,9 @@ def test_user_skin_units_and_y_up(bodies, john_files, tmp_path):
     for joint in spec["joints"].values():
         joint["position"] = (np.array(joint["position"]) @ to_yup.T * 10.0).tolist()
         del joint["tail"]
+    spec["landmarks"] = {
+        k: (np.array(p) @ to_yup.T * 10.0).tolist() for k, p in spec.get("landmarks", {}).items()
+    }
     u = load_user_body(tmp_path / "yup.ply", _write_skeleton(tmp_path / "yup.json", spec))
     np.testing.assert_allclose(u.vertices, john.vertices, atol=1e-6)
     np.testing.assert_allclose(u.skeleton.heads, john.skeleton.heads, atol=1e-6)

@@ -7,25 +7,29 @@ frame -> USD stage -> contact sheet of the walk and a picture of the fit.
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
+from scenes.errors import InputError
+
 
 def run(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
     from exports.contact_sheet import contact_sheet, write_png
     from exports.render import fit_picture, render_stage_frames
     from fitting.criteria import format_criteria_table
     from scenes.mocap import WALK
     from sim.animate import animate
     from sim.commands.animate import CACHE_FOLDER, resolve_model
+    from sim.commands.outputs import check_output
+    from sim.commands.progress import Progress
     from sim.commands.runtime import quiet_warp
 
-    quiet_warp()
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out}: exists and is not a folder")
+    for name in ("john_fit.png", "john_walk.usdc", "john_walk.png"):
+        check_output(out / name, (Path(name).suffix,), None, "--out")
+    quiet_warp()
     start = time.perf_counter()
     print("anatomorph demo: john (MakeHuman) + CMU walk (subject 7, trial 1) -> USD", flush=True)
 
@@ -37,14 +41,8 @@ def run(args: argparse.Namespace) -> int:
     fit_png = fit_picture(model, out / "john_fit.png")
 
     stage = out / "john_walk.usdc"
-    bar = tqdm(desc="animate", unit="frame", file=sys.stderr, disable=None)
-
-    def progress(done: int, total: int) -> None:
-        bar.total = total
-        bar.update(done - bar.n)
-
-    result = animate(model, WALK, stage, mode=args.mode, progress=progress)
-    bar.close()
+    with Progress("animate", "frame") as bar:
+        result = animate(model, WALK, stage, mode=args.mode, progress=bar.update_to)
     s = result.seconds
     print(
         f"\nanimate ({result.mode}): {result.frames} frames at {result.fps:.0f} fps; "
