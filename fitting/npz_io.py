@@ -81,6 +81,8 @@ def load_container(
     if not path.is_file():
         raise ContainerError(f"{path}: no such file")
     try:
+        if not zipfile.is_zipfile(path):  # np.load would try it as a pickle
+            raise ContainerError(f"{path}: not an npz file (not a zip archive)")
         with np.load(path, allow_pickle=False) as npz:
             if HEADER_KEY not in npz.files:
                 raise ContainerError(f"{path}: not an anatomorph {format_name} file (no header)")
