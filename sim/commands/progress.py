@@ -8,6 +8,8 @@ import sys
 import threading
 import time
 
+from sim.commands.runtime import check_terminated
+
 #: Seconds between progress lines when stderr is not a terminal.
 LOG_INTERVAL_S = 5.0
 
@@ -43,6 +45,7 @@ class Progress:
 
     def update_to(self, done: int, total: int | None = None) -> None:
         """`done` of `total` (or of the total given before) finished."""
+        check_terminated()
         if total is not None:
             self.total = total
         if self._bar is not None:
@@ -52,6 +55,7 @@ class Progress:
 
     def note(self, text: str) -> None:
         """What is running now (a stage name)."""
+        check_terminated()
         self.text = text
         if self._bar is not None:
             self._bar.set_postfix_str(text)

@@ -35,11 +35,25 @@ class Terminated(BaseException):
         self.signum = signum
 
 
+_pending: list[int] = []
+
+
+def check_terminated() -> None:
+    """Raise `Terminated` again if a termination signal arrived and its exception was lost
+    (C++ code that calls back into Python, such as usd-core's module loading, may swallow
+    it); long loops call this at each step (`sim.commands.progress`)."""
+    if _pending:
+        raise Terminated(_pending[0])
+
+
 def raise_on_termination() -> None:
     """Turn SIGTERM and SIGHUP into `Terminated` for the rest of the process (main thread)."""
     import signal
 
+    _pending.clear()
+
     def handler(signum, _frame):
+        _pending.append(signum)
         raise Terminated(signum)
 
     for name in ("SIGTERM", "SIGHUP"):
