@@ -28,10 +28,11 @@ def run(args: argparse.Namespace) -> int:
     output = Path(args.output)
     if output.exists() and not output.is_dir():
         raise InputError(f"-o {output}: exists and is not a folder")
-    inputs = {"--fit": fit, "--motion": args.motion}
-    for name, suffix in (("results.csv", ".csv"), ("results.json", ".json")):
-        check_output(output / name, (suffix,), inputs, "-o")
     grid = parse_grid(getattr(args, "set", None))
+    if output.is_dir():  # the tables of an earlier sweep are replaced, anything else refused
+        inputs = {"--fit": fit, "--motion": args.motion}
+        for name, suffix in (("results.csv", ".csv"), ("results.json", ".json")):
+            check_output(output / name, (suffix,), inputs, "-o")
     quiet_warp()
     bar = Progress("sweep", "run")
     progress = bar.update_to
