@@ -71,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     work = Path("out/readme")
     work.mkdir(parents=True, exist_ok=True)
-    model, _ = resolve_model("john", work)
+    model, _, _ = resolve_model("john", work)
     fit_picture(model, out / "fit.png")
     stage = work / "john_walk.usdc"
     result = animate(model, WALK, stage)

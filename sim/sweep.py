@@ -29,7 +29,9 @@ One sweep, `run_sweep(fit, motion, grid, output=OUT)`:
 
 Workers: `concurrent.futures.ProcessPoolExecutor` with the "spawn" start method (this process
 has Warp and MuJoCo loaded; forking a process with their threads is unsafe); `workers=1` runs in
-this process.
+this process. Workers end with the sweep: an exception or SIGTERM in this process terminates
+them, and each worker watches its parent and exits within `PARENT_POLL_S` once the sweep
+process is gone (SIGKILL, a crash), so no orphan keeps computing.
 
 `cluster=ADDRESS` hands the same runs to an existing Dask distributed scheduler
 (`distributed.Client(ADDRESS)`, `client.map`, `as_completed`). Dask rather than Ray: it is pure
@@ -280,18 +282,14 @@ def _slug(varied: Mapping) -> str:
 
 def _load_model(fit: str | os.PathLike, cache_dir: Path):
     """(model, fit file path): a .npz is loaded; a built-in body name is fitted once and
-    cached as CACHE/NAME.fit.npz (`sim.commands.animate.resolve_model`)."""
+    cached in CACHE (`sim.commands.animate.resolve_model`)."""
     from sim.commands.animate import resolve_model
 
     spec = str(fit)
-    if spec.endswith(".npz"):
-        if not Path(spec).is_file():
-            raise InputError(f"{spec}: no such fitted model file")
-        model, _ = resolve_model(spec, cache_dir)
-        return model, Path(spec)
-    cache_dir.mkdir(parents=True, exist_ok=True)
-    model, _ = resolve_model(spec, cache_dir)
-    return model, cache_dir / f"{spec}.fit.npz"
+    if spec.endswith(".npz") and not Path(spec).is_file():
+        raise InputError(f"{spec}: no such fitted model file")
+    model, _, path = resolve_model(spec, cache_dir)
+    return model, path
 
 
 def plan_sweep(
@@ -459,7 +457,26 @@ _PROCESS: dict[str, LoadedContext] = {}
 _PROCESS_LOCK = threading.Lock()
 
 
-def _init_worker(context: RunContext) -> None:
+#: Seconds between a worker's checks that the sweep process that started it still runs.
+PARENT_POLL_S = 0.5
+
+
+def _exit_with_parent(parent_pid: int) -> None:
+    """End this worker process soon after the sweep process `parent_pid` ends, however it
+    ended (SIGKILL included): a daemon thread polls the parent pid, which changes when this
+    process is re-parented."""
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(PARENT_POLL_S)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="parent watchdog", daemon=True).start()
+
+
+def _init_worker(context: RunContext, parent_pid: int | None = None) -> None:
+    if parent_pid is not None:
+        _exit_with_parent(parent_pid)
     _PROCESS.clear()
     _PROCESS[context.token] = load_context(context)
 
@@ -648,6 +665,8 @@ def run_sweep(
     t0 = time.perf_counter()
     if workers is not None and (not isinstance(workers, int) or workers < 1):
         raise InputError(f"--workers {workers!r}: expected a whole number >= 1")
+    if cluster is not None:
+        probe_scheduler(cluster)  # before any work, within CLUSTER_TIMEOUT_S
     plan, model, moved = plan_sweep(
         fit,
         motion,
@@ -759,7 +778,7 @@ def _run_local(
         max_workers=min(workers, len(pending)),
         mp_context=multiprocessing.get_context("spawn"),
         initializer=_init_worker,
-        initargs=(context,),
+        initargs=(context, os.getpid()),
     )
     try:
         futures = {pool.submit(_pool_task, spec): spec for spec in pending}
@@ -772,10 +791,64 @@ def _run_local(
                 continue
             finished(spec, outcome)
     except BaseException:
-        pool.shutdown(wait=False, cancel_futures=True)
+        # Ctrl-C, SIGTERM (sim.commands.runtime.Terminated), an error: the runs in flight
+        # are given up (their records were never written, so a re-run does them) and the
+        # workers stopped now rather than left computing.
+        _stop_workers(pool)
         raise
     pool.shutdown(wait=True)
     return lost
+
+
+def _stop_workers(pool) -> None:
+    """Cancel what has not started and terminate the worker processes of `pool`."""
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        if process.is_alive():
+            process.terminate()
+    for process in processes:
+        process.join(timeout=5.0)
+        if process.is_alive():
+            process.kill()
+
+
+#: Seconds a `--cluster` address has to answer as a Dask scheduler.
+CLUSTER_TIMEOUT_S = 20.0
+
+
+def probe_scheduler(address: str, timeout_s: float = CLUSTER_TIMEOUT_S) -> None:
+    """InputError unless a Dask scheduler answers at `address` within `timeout_s` (a
+    `distributed.Client` would wait forever on a port that accepts and then says nothing)."""
+    import asyncio
+
+    from distributed.core import rpc
+
+    async def identity() -> dict:
+        remote = rpc(address, timeout=timeout_s)
+        try:
+            return await remote.identity()
+        finally:
+            await remote.close_rpc()
+
+    try:
+        info = asyncio.run(asyncio.wait_for(identity(), timeout_s))
+    except TimeoutError:
+        raise InputError(
+            f"--cluster {address}: no answer as a Dask scheduler within {timeout_s:g} s"
+        ) from None
+    except (OSError, ValueError, TypeError) as exc:
+        detail = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise InputError(f"--cluster {address}: cannot reach a Dask scheduler ({detail})") from None
+    except Exception as exc:  # a protocol error from something that is not a scheduler
+        raise InputError(
+            f"--cluster {address}: does not answer as a Dask scheduler ({type(exc).__name__})"
+        ) from None
+    kind = info.get("type") if isinstance(info, dict) else None
+    if kind != "Scheduler":
+        raise InputError(
+            f"--cluster {address}: answers as {kind or 'something else'}, not a Dask scheduler"
+        )
 
 
 def _run_cluster(
@@ -791,7 +864,7 @@ def _run_cluster(
         raise InputError("--cluster needs dask[distributed] installed") from None
 
     try:
-        client = Client(address, timeout="20s")
+        client = Client(address, timeout=f"{CLUSTER_TIMEOUT_S:g}s")
     except (OSError, TimeoutError, ValueError) as exc:
         raise InputError(f"--cluster {address}: cannot reach the Dask scheduler ({exc})") from None
     lost: list[tuple[RunSpec, str]] = []

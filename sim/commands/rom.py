@@ -15,13 +15,14 @@ from sim.commands.outputs import check_output
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from sim.commands.animate import resolve_model
+    from sim.commands.animate import CACHE_FOLDER, resolve_model
     from sim.commands.runtime import quiet_warp
     from sim.commands.settings import apply_settings, parse_assignments
     from sim.deformer import SimParams
     from sim.rom import rom_table, run_rom, select_poses
 
-    output = check_output(args.output, (".usdc", ".usda"))
+    inputs = {"FIT_OR_BODY": args.model if str(args.model).endswith(".npz") else None}
+    output = check_output(args.output, (".usdc", ".usda"), inputs, "-o")
     params = apply_settings(SimParams(), parse_assignments(args.set))
     poses = select_poses(args.poses)
     pictures = (
@@ -30,9 +31,10 @@ def run(args: argparse.Namespace) -> int:
         else Path(args.pictures or output.with_suffix("").as_posix() + "_closeups")
     )
     if args.summary_json:
-        check_output(args.summary_json, (".json",))
+        check_output(args.summary_json, (".json",), inputs, "--summary-json")
     quiet_warp()
-    model, _ = resolve_model(args.model, output.parent if str(output.parent) else Path("."))
+    folder = output.parent if str(output.parent) else Path(".")
+    model, _, _ = resolve_model(args.model, folder / CACHE_FOLDER)
     bar = tqdm(desc="rom", unit="pose", file=sys.stderr, disable=None)
 
     def progress(done: int, total: int) -> None:
