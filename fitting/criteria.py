@@ -528,7 +528,9 @@ def inside_skin_criterion(
     """Fraction of `points` (P, 3) inside the skin, and the worst groups.
 
     Returns: fraction = #inside / P (1.0 is best); outside = P - #inside; max_outside_m = the
-    largest distance from an outside point to the skin surface (metres, 0 when none); and
+    largest distance from an outside point to the skin surface (metres, 0 when none) and
+    max_outside_name, the group it belongs to ("" when none) -- not necessarily the first of
+    the worst groups, which are ranked by share; and
     `worst_<label>`: up to WORST_COUNT groups (group[i] indexes `names`) with the largest
     outside fraction (#outside / #points of the group; ties: larger max_outside_m), each with
     its outside count and max_outside_m; groups with no point outside are not listed.
@@ -549,6 +551,7 @@ def inside_skin_criterion(
         "points": len(points),
         "outside": len(outside_idx),
         "max_outside_m": _f(dist.max()) if len(points) else 0.0,
+        "max_outside_name": names[int(group[np.argmax(dist)])] if len(outside_idx) else "",
         f"worst_{label}": [
             {
                 "name": names[g],
@@ -929,16 +932,26 @@ def format_criteria_table(criteria: dict[str, Any]) -> str:
     def worst(items: list, key: str = "name") -> str:
         return f", worst {items[0][key]}" if items else ""
 
+    def outside(c: dict, label: str) -> str:
+        # The farthest point and the largest share outside often belong to different groups.
+        far = f" ({c['max_outside_name']})" if c.get("max_outside_name") else ""
+        items = c[f"worst_{label}"]
+        share = ""
+        if items:
+            w = items[0]
+            share = f", largest share out {w['name']} ({_pct(w['outside_fraction'])})"
+        return f"max {_mm(c['max_outside_m'])}{far}{share}"
+
     rows = [
         (
             "muscle samples inside skin",
             f"{_pct(ms['fraction'])} ({ms['outside']} of {ms['points']} out, "
-            f"max {_mm(ms['max_outside_m'])}{worst(ms['worst_muscles'])})",
+            f"{outside(ms, 'muscles')})",
         ),
         (
             "bone vertices inside skin",
             f"{_pct(bv['fraction'])} ({bv['outside']} of {bv['points']} out, "
-            f"max {_mm(bv['max_outside_m'])}{worst(bv['worst_bones'])})",
+            f"{outside(bv, 'bones')})",
         ),
         (
             "muscle samples in bone: max / p95",

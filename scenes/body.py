@@ -12,7 +12,10 @@ User skins: `load_user_body(mesh, skeleton_json)`. The skeleton JSON format (ver
       "version": 1,
       "unit": "m",              # optional: "m" (default), "dm", "cm", "mm" or metres per unit
       "up": "Z",                # optional: "Z" (default, canonical: faces -Y, left +X) or "Y"
-                                #   (Y up, faces +Z, left +X, as MakeHuman / BVH)
+                                #   (Y up, faces +Z, left +X, as MakeHuman / BVH), or any
+                                #   signed axis ("-Z", "+X", ...) together with "front"
+      "front": "-Y",            # optional: the axis the subject faces (default -Y for Z up,
+                                #   +Z for Y up; required for other up axes)
       "joints": {
         "Hips":      {"position": [x, y, z], "parent": null},
         "LHipJoint": {"position": [x, y, z], "parent": "Hips"},
@@ -21,7 +24,7 @@ User skins: `load_user_body(mesh, skeleton_json)`. The skeleton JSON format (ver
       }
     }
 
-`unit` and `up` apply to the mesh file and to every position. All 31 `cmu_mb` joints
+`unit`, `up` and `front` apply to the mesh file and to every position. All 31 `cmu_mb` joints
 (`scenes.skeleton.JOINT_NAMES`) are required with their `cmu_mb` parents; `position` is the
 joint centre (bone head) and must lie inside the skin. `tail` is optional: by default a joint's
 tail is the mean of its children's heads (children whose head coincides with the joint's, such
@@ -317,17 +320,34 @@ def _unit_m(value, where: str) -> float:
     )
 
 
-def _to_canonical(points: np.ndarray, unit_m: float, up: str) -> np.ndarray:
-    if up == "Y":
-        return yup_points_to_canonical(points, unit_m)
-    return np.asarray(points, dtype=np.float64) * unit_m
+#: The facing implied by the two classic up axes.
+DEFAULT_FRONT = {"Z": "-Y", "+Z": "-Y", "Y": "+Z", "+Y": "+Z"}
+
+
+def _to_canonical(points: np.ndarray, unit_m: float, rotation: np.ndarray) -> np.ndarray:
+    return (np.asarray(points, dtype=np.float64) @ rotation.T) * unit_m
+
+
+def file_rotation(up: str, front: str | None, where: str) -> np.ndarray:
+    """(3, 3) rotation file axes -> canonical for skeleton-JSON `up` / `front` values."""
+    from scenes.frames import axes_to_canonical
+
+    if front is None:
+        if up not in DEFAULT_FRONT:
+            raise SkinError(f"{where}: field 'front' is required with up {up!r}")
+        front = DEFAULT_FRONT[up]
+    try:
+        return axes_to_canonical(up, front)
+    except ValueError as exc:
+        raise SkinError(f"{where}: fields 'up' / 'front': {exc}") from None
 
 
 def read_skeleton_json(path: str | Path) -> dict:
     """Parse and validate a skeleton JSON (format above).
 
-    Returns {"unit_m": float, "up": "Z"|"Y", "heads": (31, 3), "tails": (31, 3) with NaN rows
-    where no tail was given}, positions in the file's unit and axes. Raises SkinError.
+    Returns {"unit_m": float, "up": str, "rotation": (3, 3) file axes -> canonical,
+    "heads": (31, 3), "tails": (31, 3) with NaN rows where no tail was given, "landmarks"},
+    positions in the file's unit and axes. Raises SkinError.
     """
     path = Path(path)
     try:
@@ -338,7 +358,7 @@ def read_skeleton_json(path: str | Path) -> dict:
         raise SkinError(f"{path}: not valid JSON ({exc})") from None
     if not isinstance(data, dict):
         raise SkinError(f"{path}: expected a JSON object at the top level")
-    allowed = {"format", "version", "unit", "up", "joints", "name", "landmarks"}
+    allowed = {"format", "version", "unit", "up", "front", "joints", "name", "landmarks"}
     extra = sorted(set(data) - allowed)
     if extra:
         raise SkinError(f"{path}: unknown field(s) {extra}; allowed: {sorted(allowed)}")
@@ -348,8 +368,13 @@ def read_skeleton_json(path: str | Path) -> dict:
         raise SkinError(f"{path}: field 'version': expected {SKELETON_VERSION}")
     unit_m = _unit_m(data.get("unit", "m"), f"{path}: field 'unit'")
     up = data.get("up", "Z")
-    if up not in ("Z", "Y"):
-        raise SkinError(f"{path}: field 'up': expected 'Z' or 'Y', got {up!r}")
+    front = data.get("front")
+    axes = {f"{sign}{a}" for sign in ("", "+", "-") for a in "XYZ"}
+    if up not in axes:
+        raise SkinError(f"{path}: field 'up': expected 'Z', 'Y' or a signed axis, got {up!r}")
+    if front is not None and front not in axes:
+        raise SkinError(f"{path}: field 'front': expected a signed axis, got {front!r}")
+    rotation = file_rotation(up, front, str(path))
     joints = data.get("joints")
     if not isinstance(joints, dict):
         raise SkinError(f"{path}: field 'joints': expected an object of joint name -> joint")
@@ -390,7 +415,14 @@ def read_skeleton_json(path: str | Path) -> dict:
     if not isinstance(landmarks, dict):
         raise SkinError(f"{path}: field 'landmarks': expected an object of name -> [x, y, z]")
     points = {k: _xyz(v, f"{path}: landmarks.{k}") for k, v in landmarks.items()}
-    return {"unit_m": unit_m, "up": up, "heads": heads, "tails": tails, "landmarks": points}
+    return {
+        "unit_m": unit_m,
+        "up": up,
+        "rotation": rotation,
+        "heads": heads,
+        "tails": tails,
+        "landmarks": points,
+    }
 
 
 def default_tails(heads: np.ndarray, parents: np.ndarray = JOINT_PARENTS) -> np.ndarray:
@@ -418,24 +450,44 @@ def default_tails(heads: np.ndarray, parents: np.ndarray = JOINT_PARENTS) -> np.
     return tails
 
 
-def save_skeleton_json(body: Body, path: str | Path) -> None:
-    """Write `body`'s skeleton in the skeleton JSON format (metres, Z up, with tails)."""
+def save_skeleton_json(
+    body: Body,
+    path: str | Path,
+    *,
+    unit: str | float = "m",
+    up: str = "Z",
+    front: str | None = None,
+) -> None:
+    """Write `body`'s skeleton in the skeleton JSON format, with tails and landmarks.
+
+    By default in canonical metres (Z up); `unit`, `up` and `front` write it in a mesh
+    file's own unit and axes instead (e.g. those `scenes.scan_frame` found), so the JSON
+    goes with that file unchanged.
+    """
+    unit_m = _unit_m(unit, "unit")
+    inverse = file_rotation(up, front, "save_skeleton_json").T
+
+    def out(p: np.ndarray) -> list[float]:
+        return [float(x) for x in (inverse @ np.asarray(p, dtype=np.float64)) / unit_m]
+
     sk = body.skeleton
     head = {
         "format": SKELETON_FORMAT,
         "version": SKELETON_VERSION,
         "name": body.name,
-        "unit": "m",
-        "up": "Z",
+        "unit": unit,
+        "up": up,
     }
+    if front is not None:
+        head["front"] = front
     lines = ["{"] + [f" {json.dumps(k)}: {json.dumps(v)}," for k, v in head.items()]
     lines.append(' "joints": {')
     for j, name in enumerate(sk.names):
         p = int(sk.parents[j])
         joint = {
-            "position": [float(x) for x in sk.heads[j]],
+            "position": out(sk.heads[j]),
             "parent": sk.names[p] if p >= 0 else None,
-            "tail": [float(x) for x in sk.tails[j]],
+            "tail": out(sk.tails[j]),
         }
         comma = "," if j < len(sk.names) - 1 else ""
         lines.append(f"  {json.dumps(name)}: {json.dumps(joint)}{comma}")
@@ -445,7 +497,7 @@ def save_skeleton_json(body: Body, path: str | Path) -> None:
         names = sorted(body.landmarks)
         for k, name in enumerate(names):
             comma = "," if k < len(names) - 1 else ""
-            xyz = [float(x) for x in body.landmarks[name]]
+            xyz = out(body.landmarks[name])
             lines.append(f"  {json.dumps(name)}: {json.dumps(xyz)}{comma}")
     lines += [" }", "}", ""]
     _write_text_atomic(Path(path), "\n".join(lines))
@@ -500,18 +552,31 @@ def _load_mesh(mesh_path: Path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def load_user_body(
-    mesh_path: str | Path, skeleton_json_path: str | Path, name: str | None = None
+    mesh_path: str | Path,
+    skeleton_json_path: str | Path | None = None,
+    name: str | None = None,
+    *,
+    unit: str | float | None = None,
+    up: str | None = None,
+    report: list[str] | None = None,
 ) -> Body:
     """A user skin: any mesh trimesh reads (OBJ, PLY, STL, GLB...; scenes are flattened)
-    plus a skeleton JSON (format in the module docstring).
+    plus a skeleton JSON (format in the module docstring), or none.
 
-    Positions are kept where they are (only the unit and up axis are converted); nothing is
-    re-centred. LBS weights are the `nearest_bone_weights` fallback. Raises SkinError for an
-    empty, non-watertight or inconsistently wound skin and for bad or outside joints.
+    With a skeleton JSON, positions are kept where they are (only the unit and up axis are
+    converted); nothing is re-centred; LBS weights are the `nearest_bone_weights` fallback.
+    Without one, `scenes.autorig.rig_scan` finds the unit, up axis and facing (`unit`, `up`
+    override them), the 31 joints, the digit landmarks and the template's painted weights
+    (`lbs_painted` is then True); its summary lines are appended to `report` if given. Raises
+    SkinError for an empty, non-watertight or inconsistently wound skin, for bad or outside
+    joints and for a mesh that is not a plausible person in a rest pose.
     """
+    mesh_path = Path(mesh_path)
+    if skeleton_json_path is None:
+        return _auto_rigged_body(mesh_path, name, unit, up, report)
     from scenes.inside import signed_distance
 
-    mesh_path, skeleton_json_path = Path(mesh_path), Path(skeleton_json_path)
+    skeleton_json_path = Path(skeleton_json_path)
     spec = read_skeleton_json(skeleton_json_path)
     vertices, faces = _load_mesh(mesh_path)
     if len(vertices) == 0 or len(faces) == 0:
@@ -519,10 +584,10 @@ def load_user_body(
             f"{mesh_path}: the mesh is empty ({len(vertices)} vertices, {len(faces)} faces)"
         )
     vertices, faces = weld_exact_duplicates(vertices, faces)
-    vertices = _to_canonical(vertices, spec["unit_m"], spec["up"])
+    vertices = _to_canonical(vertices, spec["unit_m"], spec["rotation"])
     faces = check_skin(vertices, faces, str(mesh_path))
-    heads = _to_canonical(spec["heads"], spec["unit_m"], spec["up"])
-    given = _to_canonical(spec["tails"], spec["unit_m"], spec["up"])
+    heads = _to_canonical(spec["heads"], spec["unit_m"], spec["rotation"])
+    given = _to_canonical(spec["tails"], spec["unit_m"], spec["rotation"])
     tails = np.where(np.isnan(given), default_tails(heads), given)
 
     dist = signed_distance(vertices, faces, heads)
@@ -536,7 +601,7 @@ def load_user_body(
     indices, weights = nearest_bone_weights(vertices, skeleton)
     faces = faces.astype(np.int32)
     landmarks = {
-        k: _to_canonical(np.asarray(v)[None], spec["unit_m"], spec["up"])[0]
+        k: _to_canonical(np.asarray(v)[None], spec["unit_m"], spec["rotation"])[0]
         for k, v in spec["landmarks"].items()
     }
     return Body(
@@ -551,3 +616,37 @@ def load_user_body(
         source=str(mesh_path),
         landmarks=landmarks,
     )
+
+
+def _auto_rigged_body(
+    mesh_path: Path, name: str | None, unit, up, report: list[str] | None
+) -> Body:
+    body, rig_report = auto_rig_user_body(mesh_path, name, unit=unit, up=up)
+    if report is not None:
+        report.extend(rig_report.lines())
+    return body
+
+
+def auto_rig_user_body(
+    mesh_path: str | Path,
+    name: str | None = None,
+    *,
+    unit: str | float | None = None,
+    up: str | None = None,
+):
+    """Read a skin and rig it with `scenes.autorig.rig_scan`: (Body, RigReport). The report's
+    `scan_frame` is the detected unit / up / facing of the file. Raises SkinError."""
+    from scenes.autorig import rig_scan
+
+    mesh_path = Path(mesh_path)
+    if isinstance(unit, str) and unit not in UNITS_M:
+        raise SkinError(f"--unit: expected one of {', '.join(UNITS_M)}, got {unit!r}")
+    vertices, faces = _load_mesh(mesh_path)
+    if len(vertices) == 0 or len(faces) == 0:
+        raise SkinError(
+            f"{mesh_path}: the mesh is empty ({len(vertices)} vertices, {len(faces)} faces)"
+        )
+    vertices, faces = weld_exact_duplicates(vertices, faces)
+    # Winding is checked on the file's axes: the frame rotation is proper, so it keeps it.
+    faces = check_skin(vertices, faces, str(mesh_path))
+    return rig_scan(vertices, faces, str(mesh_path), unit=unit, up=up, name=name or mesh_path.stem)

@@ -27,6 +27,32 @@ def yup_points_to_canonical(points: np.ndarray, unit_m: float) -> np.ndarray:
     return (points @ YUP_TO_CANONICAL.T) * unit_m
 
 
+def axis_vector(label: str) -> np.ndarray:
+    """ "+X", "-Z", "Y" ... -> the signed unit vector (3,). Raises ValueError."""
+    t = label.strip().upper()
+    sign = -1.0 if t.startswith("-") else 1.0
+    t = t.lstrip("+-")
+    if t not in ("X", "Y", "Z"):
+        raise ValueError(f"expected X, Y or Z with an optional sign, got {label!r}")
+    v = np.zeros(3)
+    v["XYZ".index(t)] = sign
+    return v
+
+
+def axes_to_canonical(up: str, front: str) -> np.ndarray:
+    """(3, 3) proper rotation taking a file's axes, whose `up` and `front` (the direction the
+    subject faces) are signed axis labels, to the canonical frame: canonical = R @ point.
+
+    The subject's left is up x front, as in the canonical frame (Z x -Y = +X), so the
+    rotation has determinant +1 and triangle winding is kept. Raises ValueError when `up` and
+    `front` are not perpendicular.
+    """
+    u, f = axis_vector(up), axis_vector(front)
+    if abs(float(u @ f)) > 0.5:
+        raise ValueError(f"up {up!r} and front {front!r} must be different axes")
+    return np.stack([np.cross(u, f), -f, u])
+
+
 def yup_rotations_to_canonical(rotations: np.ndarray) -> np.ndarray:
     """Convert rotation matrices (..., 3, 3) expressed in a Y-up frame to the canonical frame."""
     rotations = np.asarray(rotations, dtype=np.float64)

@@ -21,6 +21,18 @@ def _command(name: str) -> Callable[[argparse.Namespace], int]:
     return run
 
 
+def _scan_frame_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--unit",
+        choices=["m", "dm", "cm", "mm"],
+        help="the mesh's length unit (default: found from its height, 1.0-2.3 m)",
+    )
+    p.add_argument(
+        "--up",
+        help="the mesh's up axis: X, Y, Z, optionally signed (-Z) (default: found from it)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="anatomorph",
@@ -77,8 +89,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     source = p.add_mutually_exclusive_group(required=True)
     source.add_argument("--body", help="a built-in body (see `anatomorph bodies`)")
-    source.add_argument("--skin", help="your own skin mesh (OBJ, PLY, STL, GLB); needs --skeleton")
-    p.add_argument("--skeleton", help="skeleton JSON for --skin (schema in README)")
+    source.add_argument(
+        "--skin",
+        help="your own skin mesh (OBJ, PLY, STL, GLB): a closed body in an A- or T-pose; "
+        "without --skeleton its joints, digits and weights are found from the template",
+    )
+    p.add_argument("--skeleton", help="skeleton JSON for --skin (schema in README); wins")
+    _scan_frame_options(p)
     p.add_argument("-o", "--output", required=True, help="fitted model to write (.npz)")
     p.add_argument("--report", help="also write the fit-quality criteria as JSON here")
     p.add_argument(
@@ -99,6 +116,24 @@ def build_parser() -> argparse.ArgumentParser:
         help="do not render the front/side/back picture of the fit (NAME.png)",
     )
     p.set_defaults(func=_command("fit"))
+
+    p = sub.add_parser(
+        "skeleton",
+        help="find the joints, digit landmarks and weights of a bare scan -> skeleton JSON",
+        description=(
+            "Register the MakeHuman template (joint cubes, finger and toe joints, painted "
+            "weights) to a closed human scan in an A- or T-pose: unit, up axis and facing "
+            "from the mesh, macro shape and arm / leg angles, then a non-rigid fit. Writes "
+            "the 31 joints and the landmarks as a skeleton JSON in the mesh file's own unit "
+            "and axes (to check, edit and give to `fit --skeleton`) and a picture of them "
+            "inside the translucent skin (same name, .png)."
+        ),
+    )
+    p.add_argument("mesh", help="the scan (OBJ, PLY, STL, GLB), closed")
+    p.add_argument("-o", "--output", required=True, help="skeleton JSON to write (.json)")
+    _scan_frame_options(p)
+    p.add_argument("--no-picture", action="store_true", help="do not render the picture")
+    p.set_defaults(func=_command("skeleton"))
 
     p = sub.add_parser(
         "animate",

@@ -17,15 +17,17 @@ def _write_json_atomically(path: Path, payload: dict) -> None:
     write_text_atomic(path, json.dumps(payload, indent=1, sort_keys=True) + "\n")
 
 
-def load_body(args: argparse.Namespace):
-    """The Body named by --body, or read from --skin/--skeleton."""
+def load_body(args: argparse.Namespace, report: list[str] | None = None):
+    """The Body named by --body, or read from --skin (with --skeleton, or rigged from the
+    template; its summary lines go to `report`)."""
     from scenes.body import builtin_body, load_user_body
 
     if args.body:
         return builtin_body(args.body)
-    if not args.skeleton:
-        raise InputError("--skin needs --skeleton SKELETON.json (joint positions, see README)")
-    return load_user_body(args.skin, args.skeleton)
+    if args.skeleton and (getattr(args, "unit", None) or getattr(args, "up", None)):
+        raise InputError("--unit / --up: the skeleton JSON gives the unit and axes")
+    unit, up = getattr(args, "unit", None), getattr(args, "up", None)
+    return load_user_body(args.skin, args.skeleton, unit=unit, up=up, report=report)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -40,7 +42,10 @@ def run(args: argparse.Namespace) -> int:
     params = apply_settings(FitParams(), parse_assignments(args.set))
     quiet_warp()
     start = time.perf_counter()
-    body = load_body(args)
+    rig_lines: list[str] = []
+    body = load_body(args, rig_lines)
+    if rig_lines:
+        print("\n".join(rig_lines))
     bar = tqdm(total=len(STAGES), desc="fit", unit="stage", file=sys.stderr, disable=None)
 
     def progress(stage: str) -> None:

@@ -1,0 +1,209 @@
+"""Unit, up axis and facing of a human scan, found from the mesh alone.
+
+A person stands 1.0-2.3 m tall (`HEIGHT_RANGE_M`), so the height along the up axis picks one
+of the units in `scenes.body.UNITS_M`. The up axis and the facing are the axis-aligned
+orientation (up one of +-X, +-Y, +-Z, front one of the four axes across it: 24 proper
+rotations) under which the scan, scaled to unit height, lies closest to the MakeHuman template
+in A- or T-pose (symmetric mean closest-point distance of surface samples): the head is at the
+top and the face and toes point forward. The result is a rotation taking file axes to the
+canonical frame (Z up, faces -Y, left +X; `scenes.frames`), so left and right follow.
+
+`detect_frame` raises `SkinError` with what was found before any slow work when no unit makes
+the mesh a person's height or no orientation looks like a person in a rest pose.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from scenes.errors import SkinError
+from scenes.frames import axes_to_canonical
+
+#: A plausible standing adult's height, metres.
+HEIGHT_RANGE_M = (1.0, 2.3)
+#: Surface samples compared per orientation.
+FRAME_SAMPLES = 2000
+#: Largest symmetric mean distance to the template (fraction of the height) that still counts
+#: as a person in a rest pose. Built-in bodies in A- or T-pose score 0.005-0.015 at any
+#: topology; a person with arms down about 0.03; a box or a sphere 0.06 and more.
+MATCH_LIMIT = 0.035
+AXES = {"X": 0, "Y": 1, "Z": 2}
+
+
+@dataclass(frozen=True)
+class ScanFrame:
+    """How a scan's file coordinates map to the canonical frame.
+
+    Attributes:
+        rotation: (3, 3) proper rotation, canonical = unit_m * rotation @ file point.
+        unit_m: metres per file unit.
+        unit: the unit's name ("m", "dm", "cm", "mm"), or "" for a number given by the user.
+        up: the file's up axis, e.g. "+Y" or "-Z".
+        front: the file axis the subject faces, e.g. "+Z".
+        height_m: extent along the up axis, metres.
+        pose: "A" or "T", the template pose that matched best.
+        match: that match's symmetric mean distance as a fraction of the height.
+    """
+
+    rotation: np.ndarray
+    unit_m: float
+    unit: str
+    up: str
+    front: str
+    height_m: float
+    pose: str
+    match: float
+
+    def to_canonical(self, points: np.ndarray) -> np.ndarray:
+        """File points (..., 3) -> canonical metres."""
+        return (np.asarray(points, dtype=np.float64) @ self.rotation.T) * self.unit_m
+
+    def describe(self) -> str:
+        """One line: unit, up, front, height, pose."""
+        unit = self.unit or f"{self.unit_m:g} m"
+        return (
+            f"unit {unit}, up {self.up}, facing {self.front}, height {self.height_m:.3f} m, "
+            f"{self.pose}-pose (template match {100 * self.match:.1f} % of the height)"
+        )
+
+
+def axis_label(axis: int, sign: float) -> str:
+    return f"{'+' if sign > 0 else '-'}{'XYZ'[axis]}"
+
+
+def parse_axis(text: str) -> tuple[int, float]:
+    """ "Y", "+Y", "-Z", "x" -> (axis index, sign). Raises SkinError."""
+    t = text.strip().upper()
+    sign = -1.0 if t.startswith("-") else 1.0
+    t = t.lstrip("+-")
+    if t not in AXES:
+        raise SkinError(
+            f"--up: expected X, Y or Z with an optional sign (e.g. Y, -Z), got {text!r}"
+        )
+    return AXES[t], sign
+
+
+def candidate_rotations(up: tuple[int, float] | None = None) -> list[tuple[np.ndarray, str, str]]:
+    """Proper rotations R (file -> canonical axes) with the file's up axis to +Z and a file
+    axis across it to -Y (the facing); all 24, or the 4 of a given `up`."""
+    out = []
+    for ua in range(3):
+        for us in (1.0, -1.0):
+            if up is not None and (ua, us) != up:
+                continue
+            for fa in range(3):
+                if fa == ua:
+                    continue
+                for fs in (1.0, -1.0):
+                    up_label, front_label = axis_label(ua, us), axis_label(fa, fs)
+                    rot = axes_to_canonical(up_label, front_label)
+                    out.append((rot, up_label, front_label))
+    return out
+
+
+def surface_samples(vertices: np.ndarray, faces: np.ndarray, count: int, seed: int = 0):
+    """(count, 3) points spread over the surface by area (deterministic for a seed)."""
+    a, b, c = (vertices[faces[:, i]] for i in range(3))
+    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    rng = np.random.default_rng(seed)
+    total = area.sum()
+    if not total > 0:
+        return vertices[rng.integers(0, len(vertices), count)]
+    tri = rng.choice(len(faces), size=count, p=area / total)
+    r1, r2 = rng.random(count), rng.random(count)
+    s = np.sqrt(r1)
+    return (1 - s)[:, None] * a[tri] + (s * (1 - r2))[:, None] * b[tri] + (s * r2)[:, None] * c[tri]
+
+
+def normalise(points: np.ndarray) -> np.ndarray:
+    """Canonical-axis points scaled to unit height, feet at z = 0, the trunk (30-60 % of the
+    height) centred on x = y = 0."""
+    z0, z1 = points[:, 2].min(), points[:, 2].max()
+    h = max(z1 - z0, 1e-12)
+    p = (points - [0.0, 0.0, z0]) / h
+    band = (p[:, 2] > 0.3) & (p[:, 2] < 0.6)
+    centre = np.median(p[band, :2], axis=0) if band.any() else np.median(p[:, :2], axis=0)
+    p[:, :2] -= centre
+    return p
+
+
+def _match(a: np.ndarray, tree_b, b_tree_pts: np.ndarray) -> float:
+    from scipy.spatial import cKDTree
+
+    d_ab, _ = tree_b.query(a)
+    d_ba, _ = cKDTree(a).query(b_tree_pts)
+    return 0.5 * (float(d_ab.mean()) + float(d_ba.mean()))
+
+
+def pick_unit(height: float, unit: str | float | None, where: str) -> tuple[float, str]:
+    """Metres per file unit: the given `unit`, or the one that makes `height` (file units) a
+    person's height. Raises SkinError saying what was found."""
+    from scenes.body import UNITS_M
+
+    lo, hi = HEIGHT_RANGE_M
+    if unit is not None:
+        unit_m = UNITS_M[unit] if isinstance(unit, str) else float(unit)
+        name = unit if isinstance(unit, str) else ""
+        if not lo <= height * unit_m <= hi:
+            raise SkinError(
+                f"{where}: {height:.4g} units tall along the up axis = {height * unit_m:.3f} m "
+                f"with --unit {unit}; expected a person {lo}-{hi} m tall"
+            )
+        return unit_m, name
+    for name, unit_m in UNITS_M.items():
+        if lo <= height * unit_m <= hi:
+            return unit_m, name
+    options = ", ".join(f"{height * m:.3g} m in {n}" for n, m in UNITS_M.items())
+    raise SkinError(
+        f"{where}: the mesh is {height:.4g} units tall along its up axis ({options}); "
+        f"expected a person {lo}-{hi} m tall: give --unit (m, dm, cm, mm) and --up if it is one"
+    )
+
+
+def detect_frame(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    where: str,
+    unit: str | float | None = None,
+    up: str | None = None,
+) -> ScanFrame:
+    """Find the unit, up axis and facing of a scan (file coordinates, (V, 3), faces (F, 3)).
+
+    `unit` (a `UNITS_M` name or metres per unit) and `up` ("Y", "-Z", ...) override the
+    detection. Raises SkinError, naming `where`, for an implausible height or shape.
+    """
+    from scipy.spatial import cKDTree
+
+    from scenes.autorig import template_surface
+    from scenes.template_pose import template_rig
+
+    up_axis = parse_axis(up) if up else None
+    samples = surface_samples(vertices, faces, FRAME_SAMPLES)
+    templates = {}
+    for pose in ("A", "T"):
+        t = normalise(
+            surface_samples(template_surface(pose), template_rig().faces, FRAME_SAMPLES, 2)
+        )
+        templates[pose] = (cKDTree(t), t)
+    best = None
+    for rot, up_label, front_label in candidate_rotations(up_axis):
+        p = normalise(samples @ rot.T)
+        for pose, (tree, pts) in templates.items():
+            score = _match(p, tree, pts)
+            if best is None or score < best[0]:
+                best = (score, rot, up_label, front_label, pose)
+    score, rot, up_label, front_label, pose = best
+    along = (vertices @ rot.T)[:, 2]
+    height = float(along.max() - along.min())
+    unit_m, unit_name = pick_unit(height, unit, where)
+    if score > MATCH_LIMIT:
+        raise SkinError(
+            f"{where}: does not look like a person standing in an A- or T-pose: found "
+            f"{height * unit_m:.3f} m tall along {up_label}, closest to the template's "
+            f"{pose}-pose facing {front_label} but {100 * score:.1f} % of the height off on "
+            f"average (at most {100 * MATCH_LIMIT:.1f} % expected; arms must be away from the "
+            "body, legs apart or together, no props)"
+        )
+    return ScanFrame(rot, unit_m, unit_name, up_label, front_label, height * unit_m, pose, score)

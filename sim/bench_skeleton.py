@@ -1,0 +1,202 @@
+"""Accuracy and speed of the automatic skeleton (`scenes.autorig`) on scans with known joints.
+
+Each case is a MakeHuman body (a built-in or macros drawn from a seed) posed in an A- or
+T-pose with the template's weights, re-tessellated so no vertex or face matches the template
+("decimated": quadric decimation of the template to N vertices; "remeshed": Loop subdivision
+then decimation to N), jittered along the normals (`NOISE_M`), converted to centimetres or
+millimetres and to Y up (faces +Z) or Z up (faces -Y), and written as an OBJ. Its true joints
+are the template's rig heads posed by forward kinematics. `anatomorph skeleton` / `fit
+--skin` then see only the OBJ.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+#: Surface noise of the generated scans, metres (standard deviation along the normal).
+NOISE_M = 0.001
+#: Joint groups of the report.
+JOINT_GROUPS: dict[str, tuple[str, ...]] = {
+    "trunk, head": (
+        "Hips", "LHipJoint", "RHipJoint", "LowerBack", "Spine", "Spine1", "Neck", "Neck1", "Head",
+    ),
+    "arms": (
+        "LeftShoulder", "LeftArm", "LeftForeArm", "LeftHand",
+        "RightShoulder", "RightArm", "RightForeArm", "RightHand",
+    ),
+    "hands": (
+        "LeftFingerBase", "LeftHandIndex1", "LThumb",
+        "RightFingerBase", "RightHandIndex1", "RThumb",
+    ),
+    "legs": (
+        "LeftUpLeg", "LeftLeg", "LeftFoot", "LeftToeBase",
+        "RightUpLeg", "RightLeg", "RightFoot", "RightToeBase",
+    ),
+}  # fmt: skip
+#: The default cases: (body, pose, topology, vertices, unit, up).
+CASES: tuple[tuple[str, str, str, int, str, str], ...] = (
+    ("john", "A", "decimated", 5000, "cm", "Y"),
+    ("mary", "T", "remeshed", 50000, "mm", "Z"),
+    ("max", "A", "remeshed", 50000, "cm", "Z"),
+    ("eric", "T", "decimated", 5000, "mm", "Y"),
+    ("random:1", "A", "remeshed", 50000, "mm", "Y"),
+    ("random:2", "T", "decimated", 5000, "cm", "Z"),
+    ("random:3", "T", "remeshed", 50000, "cm", "Y"),
+    ("random:4", "A", "decimated", 5000, "mm", "Z"),
+)
+
+
+@dataclass
+class Scan:
+    """A generated scan: the file, its true joints and landmarks (canonical metres)."""
+
+    path: Path
+    heads: np.ndarray
+    landmarks: dict[str, np.ndarray]
+    vertices: int
+    label: str
+
+
+def random_macros(seed: int) -> dict[str, float]:
+    """Adult macros drawn uniformly (age 25-60 years, all others over their whole range)."""
+    rng = np.random.default_rng(seed)
+    m = {k: float(rng.uniform(0.0, 1.0)) for k in ("gender", "muscle", "weight", "height")}
+    m["age"] = float(rng.uniform(0.5, 0.77))
+    m["proportions"] = float(rng.uniform(0.3, 1.0))
+    return m
+
+
+def retessellate(
+    vertices: np.ndarray, faces: np.ndarray, topology: str, count: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """A watertight re-tessellation with about `count` vertices (`fast_simplification`;
+    decimation settings are tried in turn until the result is manifold)."""
+    import fast_simplification
+    import trimesh
+
+    from scenes.body import edge_report
+
+    v, f = np.array(vertices, dtype=np.float64), np.array(faces, dtype=np.int32)
+    if topology == "remeshed":
+        v, f = trimesh.remesh.subdivide_loop(v, f, iterations=1 if count < 4 * len(v) else 2)
+        v, f = np.array(v, dtype=np.float64), np.array(f, dtype=np.int32)
+    elif topology != "decimated":
+        raise ValueError(f"topology: expected decimated or remeshed, got {topology!r}")
+    for agg in (7, 5, 3, 2):
+        out_v, out_f = fast_simplification.simplify(v, f, target_count=2 * count - 4, agg=agg)
+        rep = edge_report(out_f)
+        if not (rep["boundary_edges"] or rep["nonmanifold_edges"] or rep["misoriented_edges"]):
+            return np.asarray(out_v, dtype=np.float64), np.asarray(out_f, dtype=np.int64)
+    raise RuntimeError(f"could not decimate to {count} vertices and stay manifold")
+
+
+def make_scan(
+    folder: Path, body: str, pose: str, topology: str, count: int, unit: str, up: str, seed=0
+) -> Scan:
+    """Write one case as an OBJ under `folder`; returns it with its true joints."""
+    import trimesh
+
+    from scenes import makehuman as mh
+    from scenes.autorig import full_template, vertex_normals
+    from scenes.body import BUILTIN_BODIES, UNITS_M
+    from scenes.template_pose import T_POSE_ANGLES, posed_heads, template_rig
+
+    if body.startswith("random:"):
+        macros = random_macros(int(body.split(":")[1]))
+    else:
+        macros = BUILTIN_BODIES[body]["macros"]
+    macros = mh.resolve_macros(macros)
+    angles = dict(T_POSE_ANGLES) if pose == "T" else {}
+    rig = template_rig()
+    nb = rig.body_count
+    rows, rest_heads = full_template(macros, angles)
+    heads = posed_heads(rest_heads, angles)
+    asset = mh.load_asset()
+    landmarks = {g: rows[r].mean(axis=0) for g, r in asset.joint_groups.items()}
+    v, f = retessellate(rows[:nb], rig.faces, topology, count)
+    rng = np.random.default_rng(seed)
+    v = v + vertex_normals(v, f) * rng.normal(0.0, NOISE_M, (len(v), 1))
+    file_v = v / UNITS_M[unit]
+    if up == "Y":  # canonical (x, y, z) -> Y up, faces +Z: (x, z, -y)
+        file_v = np.stack([file_v[:, 0], file_v[:, 2], -file_v[:, 1]], axis=1)
+    folder.mkdir(parents=True, exist_ok=True)
+    label = f"{body} {pose}-pose {topology} {len(v) // 1000}k {unit} {up}-up"
+    path = folder / f"{body.replace(':', '')}_{pose}_{topology}_{count}_{unit}_{up}.obj"
+    trimesh.Trimesh(file_v, f, process=False).export(path)
+    return Scan(path, heads, landmarks, len(v), label)
+
+
+def joint_errors_cm(scan: Scan, found) -> dict[str, np.ndarray]:
+    """Per group, the joint errors (cm) of a found `Body` against the scan's truth."""
+    from scenes.skeleton import JOINT_INDEX
+
+    err = np.linalg.norm(found.skeleton.heads - scan.heads, axis=1) * 100.0
+    out = {g: err[[JOINT_INDEX[n] for n in names]] for g, names in JOINT_GROUPS.items()}
+    digits = sorted(k for k in scan.landmarks if "finger" in k or "toe-" in k)
+    out["digit landmarks"] = np.array(
+        [100.0 * np.linalg.norm(found.landmarks[k] - scan.landmarks[k]) for k in digits]
+    )
+    return out
+
+
+def run_case(scan: Scan, fit: bool = True) -> dict:
+    """Rig (and fit) one scan; errors, bone vertices inside, seconds."""
+    from scenes.body import load_user_body
+
+    t0 = time.perf_counter()
+    body = load_user_body(scan.path)
+    t_rig = time.perf_counter() - t0
+    row = {"case": scan.label, "vertices": scan.vertices, "rig_s": t_rig}
+    errs = joint_errors_cm(scan, body)
+    row["groups"] = {g: (float(e.mean()), float(e.max())) for g, e in errs.items()}
+    joints = np.concatenate([errs[g] for g in JOINT_GROUPS])
+    row["mean_cm"], row["max_cm"] = float(joints.mean()), float(joints.max())
+    if fit:
+        from fitting.fit import FitParams, fit_body
+
+        t1 = time.perf_counter()
+        model = fit_body(body, FitParams())
+        row["fit_s"] = time.perf_counter() - t1
+        row["total_s"] = time.perf_counter() - t0
+        row["bone_inside"] = float(model.metadata["criteria"]["bone_vertices_in_skin"]["fraction"])
+    return row
+
+
+def format_rows(rows: list[dict]) -> str:
+    """The accuracy table: per case, joint error mean / max (cm) per group, then totals."""
+    groups = [*JOINT_GROUPS, "digit landmarks"]
+    head = ["case", *groups, "all joints", "bones in", "rig s", "rig+fit s"]
+    lines = []
+    for r in rows:
+        cells = [r["case"]]
+        cells += [f"{r['groups'][g][0]:.2f} / {r['groups'][g][1]:.2f}" for g in groups]
+        cells.append(f"{r['mean_cm']:.2f} / {r['max_cm']:.2f}")
+        cells.append(f"{100 * r['bone_inside']:.2f} %" if "bone_inside" in r else "-")
+        cells.append(f"{r['rig_s']:.1f}")
+        cells.append(f"{r['total_s']:.1f}" if "total_s" in r else "-")
+        lines.append(cells)
+    out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    out += ["| " + " | ".join(c) + " |" for c in lines]
+    out.append("joint errors in cm, mean / max; bones in: bone vertices inside the skin")
+    return "\n".join(out)
+
+
+def bench_skeleton(folder: Path, cases=CASES, fit: bool = True) -> list[dict]:
+    """Generate and run `cases`; returns the rows (see `run_case`)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for i, (body, pose, topology, count, unit, up) in enumerate(cases):
+        scan = make_scan(folder, body, pose, topology, count, unit, up, seed=i)
+        rows.append(run_case(scan, fit=fit))
+    return rows
+
+
+if __name__ == "__main__":
+    import sys
+
+    out = Path(sys.argv[1] if len(sys.argv) > 1 else "out/bench_skeleton")
+    print(format_rows(bench_skeleton(out, fit="--no-fit" not in sys.argv)))
