@@ -195,8 +195,99 @@ def bench_skeleton(folder: Path, cases=CASES, fit: bool = True) -> list[dict]:
     return rows
 
 
+#: The clip and frames of the skinning comparison, and its target (strain ratio).
+LBS_CLIP = Path(__file__).resolve().parent.parent / "scenes" / "mocap" / "cmu_07_01_walk.bvh"
+LBS_FRAMES = (1, 121)
+TARGET_LBS_RATIO = 1.10
+
+
+def lbs_strain(body, clip: Path = LBS_CLIP, frames: tuple[int, int] = LBS_FRAMES) -> float:
+    """RMS edge strain of usd-core LBS with `body`'s own weights, the clip retargeted onto
+    `body`'s own skeleton (`sim.metrics.edge_strain`, unitless)."""
+    from scenes.bvh import read_bvh
+    from sim.baselines import lbs_points, retargeted_to_segment_motion
+    from sim.metrics import edge_strain
+    from sim.retarget import retarget
+
+    motion = retarget(read_bvh(clip), body.skeleton).slice(*frames)
+    rotations, translations = retargeted_to_segment_motion(motion)
+    points = lbs_points(body, rotations, translations)
+    return edge_strain(points, body.vertices, body.faces)["rms"]
+
+
+def lbs_comparison(folder: Path, body: str = "john", count: int = 5000) -> dict:
+    """LBS strain on a decimated built-in body with the transferred weights, against the
+    built-in body's own painted weights and against the nearest-bone fallback, same clip."""
+    from dataclasses import replace
+
+    from scenes.body import builtin_body, load_user_body, nearest_bone_weights
+
+    scan = make_scan(folder, body, "A", "decimated", count, "cm", "Y")
+    found = load_user_body(scan.path)
+    own = lbs_strain(builtin_body(body))
+    transferred = lbs_strain(found)
+    idx, w = nearest_bone_weights(found.vertices, found.skeleton)
+    fallback = lbs_strain(replace(found, lbs_indices=idx, lbs_weights=w, lbs_painted=False))
+    return {
+        "case": scan.label,
+        "own_rms": own,
+        "transferred_rms": transferred,
+        "fallback_rms": fallback,
+        "ratio": transferred / own,
+    }
+
+
+#: The timed case of `anatomorph bench skeleton` and its targets.
+BENCH_CASE = ("random:1", "T", "remeshed", 50000, "mm", "Y")
+TARGET_TOTAL_MS = 30_000.0
+TARGET_MEAN_CM, TARGET_MAX_CM, TARGET_BONES_INSIDE = 1.5, 3.0, 98.0
+
+
+def bench_rows(repeats: int, row) -> dict:
+    """`anatomorph bench skeleton`: `BENCH_CASE` written to a temporary folder, then rigged
+    and fitted once untimed (warm) and `repeats` times; medians against the targets."""
+    import statistics
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        scan = make_scan(Path(tmp), *BENCH_CASE)
+        run_case(scan)
+        runs = [run_case(scan) for _ in range(max(1, repeats))]
+    med = {k: statistics.median(r[k] for r in runs) for k in ("rig_s", "total_s", "fit_s")}
+    last = runs[-1]
+    rows = [
+        row("automatic skeleton (frame, coarse, register, transfer)", "ms", 1e3 * med["rig_s"]),
+        row("fit of the rigged scan", "ms", 1e3 * med["fit_s"]),
+        row(
+            "whole automatic fit, 50k-vertex scan",
+            "ms",
+            1e3 * med["total_s"],
+            TARGET_TOTAL_MS,
+            "<=",
+        ),
+        row("mean joint error", "cm", last["mean_cm"], TARGET_MEAN_CM, "<="),
+        row("worst joint error", "cm", last["max_cm"], TARGET_MAX_CM, "<="),
+        row(
+            "bone vertices inside the skin",
+            "%",
+            100 * last["bone_inside"],
+            TARGET_BONES_INSIDE,
+            ">=",
+        ),
+    ]
+    note = f"{scan.label}, {scan.vertices} vertices, noise {1000 * NOISE_M:g} mm"
+    return {"rows": rows, "details": {"case": last}, "notes": [note]}
+
+
 if __name__ == "__main__":
     import sys
 
     out = Path(sys.argv[1] if len(sys.argv) > 1 else "out/bench_skeleton")
     print(format_rows(bench_skeleton(out, fit="--no-fit" not in sys.argv)))
+    lbs = lbs_comparison(out)
+    print(
+        f"LBS on the walk, frames {LBS_FRAMES[0]}:{LBS_FRAMES[1]}, RMS edge strain: "
+        f"{lbs['case']} transferred weights {lbs['transferred_rms']:.4f}, built-in own painted "
+        f"weights {lbs['own_rms']:.4f} (ratio {lbs['ratio']:.3f}, target <= "
+        f"{TARGET_LBS_RATIO}), nearest-bone fallback {lbs['fallback_rms']:.4f}"
+    )

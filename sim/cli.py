@@ -261,11 +261,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser(
         "bench",
-        help="measure speed: drive, fit, frame, usd (medians on this machine)",
+        help="measure speed: drive, fit, frame, usd, skeleton (medians on this machine)",
         description="Run the speed benchmarks and compare them with the targets.",
     )
     p.add_argument(
-        "target", nargs="?", default="all", choices=["drive", "fit", "frame", "usd", "all"]
+        "target",
+        nargs="?",
+        default="all",
+        choices=["drive", "fit", "frame", "usd", "skeleton", "all"],
     )
     p.add_argument("--json", help="also write the results as JSON here")
     p.add_argument("--repeats", type=int, default=3, help="repeats per measurement (median)")

@@ -296,6 +296,11 @@ def _is_timing(key: str) -> bool:
     return any(key.endswith(suffix) for suffix, _, _ in _UNITS)
 
 
+def _bench_skeleton(ctx: BenchContext, module) -> dict:
+    """A bare 50k-vertex scan: automatic skeleton + fit <= 30 s, joints and bones inside."""
+    return module.bench_rows(ctx.repeats, row)
+
+
 BENCHMARKS: dict[str, Benchmark] = {
     b.name: b
     for b in (
@@ -312,6 +317,12 @@ BENCHMARKS: dict[str, Benchmark] = {
             "USD export of the animation",
             functools.partial(_per_frame_bench, function="bench_usd"),
             requires="exports.bench_usd",
+        ),
+        Benchmark(
+            "skeleton",
+            "a bare 50k-vertex scan: skeleton, digits and weights found, then fitted",
+            _bench_skeleton,
+            requires="sim.bench_skeleton",
         ),
     )
 }
