@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from scenes.template_pose import POSE_BOUNDS, POSE_NAMES, T_POSE_ANGLES
+from scenes.template_pose import POSE_BOUNDS, POSE_NAMES
 
 #: Macro variables fitted (race stays MakeHuman's default mix).
 FIT_MACROS: tuple[str, ...] = ("gender", "age", "muscle", "weight", "height", "proportions")
@@ -57,18 +57,19 @@ INSIDE_DEPTH_M = 0.003
 CUBE_NEIGHBOURS = 24
 
 
-@functools.lru_cache(maxsize=4)
+@functools.lru_cache(maxsize=8)
 def template_surface(pose: str = "A") -> np.ndarray:
-    """(13380, 3) canonical-metre body vertices of the default template in pose "A" or "T"."""
+    """(13380, 3) canonical-metre body vertices of the default template in one of
+    `scenes.template_pose.DETECT_POSES`."""
     from scenes import makehuman as mh
-    from scenes.template_pose import pose_points, template_rig, to_canonical
+    from scenes.template_pose import DETECT_POSES, pose_points, template_rig, to_canonical
 
     asset = mh.load_asset()
     pts = to_canonical(mh.morph_vertices(asset))
     heads = to_canonical(mh.rig_heads_tails(asset, mh.morph_vertices(asset))[0])
     rig = template_rig()
     nb = rig.body_count
-    angles = T_POSE_ANGLES if pose == "T" else {}
+    angles = DETECT_POSES[pose]
     out = pose_points(pts[:nb], rig.weights[:nb], heads, angles)
     out.setflags(write=False)
     return out
@@ -123,8 +124,16 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-20)
 
 
+def heading(yaw: float) -> np.ndarray:
+    """(3, 3) rotation by `yaw` radians about the vertical (canonical Z)."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
 class _Coarse:
-    """Template sample rows, their per-target offsets, and the residual function."""
+    """The coarse fit's template: sample rows (body vertices and the joint-cube vertices the
+    rig heads need), their per-target offsets, and the parameter vector's layout: the
+    `FIT_MACROS`, the `POSE_NAMES` angles, scale, heading (yaw) and translation (3)."""
 
     def __init__(self, scan_v: np.ndarray, scan_f: np.ndarray):
         from scenes import makehuman as mh
@@ -156,10 +165,7 @@ class _Coarse:
         self.base = asset.base_vertices[self.rows]
         self.weights = rig.weights[self.rows]
         self.faces_all = rig.faces
-        self.scan_v = scan_v
-        self.scan_f = scan_f
         self.scan_samples = surface_samples(scan_v, scan_f, COARSE_SAMPLES, seed=1)
-        # Template normals at the samples come from the full template mesh each round.
 
     def template(self, x: np.ndarray) -> np.ndarray:
         """(S, 3) canonical metres of the sample rows for parameter vector `x`."""
@@ -173,9 +179,7 @@ class _Coarse:
         heads = np.add.reduceat(pts[self.head_idx], self.head_ptr[:-1], axis=0)
         heads /= np.diff(self.head_ptr)[:, None]
         posed = pose_points(pts, self.weights, heads, angles)
-        c, s = np.cos(yaw), np.sin(yaw)
-        rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        return scale * posed @ rz.T + shift
+        return scale * posed @ heading(yaw).T + shift
 
     @staticmethod
     def unpack(x: np.ndarray):
@@ -198,11 +202,12 @@ def full_template(macros: dict, angles: dict) -> tuple[np.ndarray, np.ndarray]:
     return pose_points(morphed, template_rig().weights, heads, angles), heads
 
 
-def coarse_fit(scan_v: np.ndarray, scan_f: np.ndarray, pose: str) -> tuple[np.ndarray, dict]:
+def coarse_fit(scan_v: np.ndarray, scan_f: np.ndarray, pose: str) -> tuple[np.ndarray, _Coarse]:
     """Macro shape, pose, scale, heading and placement of the template closest to the scan.
 
-    `scan_v` (V, 3) canonical metres, `scan_f` (F, 3) outward. `pose` "A" or "T" starts the
-    arms there. Returns the parameter vector and the unpacked values.
+    `scan_v` (V, 3) canonical metres, `scan_f` (F, 3) outward. The pose parameters start at
+    `pose`, a name in `scenes.template_pose.DETECT_POSES`. Returns the parameter vector and
+    the `_Coarse` problem (`_Coarse.unpack` reads the vector).
     """
     from scipy.optimize import least_squares
     from scipy.spatial import cKDTree
@@ -210,10 +215,10 @@ def coarse_fit(scan_v: np.ndarray, scan_f: np.ndarray, pose: str) -> tuple[np.nd
     from scenes import makehuman as mh
     from scenes.closest_kernels import ClosestPoints
     from scenes.scan_frame import surface_samples
-    from scenes.template_pose import template_rig
+    from scenes.template_pose import DETECT_POSES, template_rig
 
     co = _Coarse(scan_v, scan_f)
-    x0_angles = [T_POSE_ANGLES.get(n, 0.0) if pose == "T" else 0.0 for n in POSE_NAMES]
+    x0_angles = [DETECT_POSES[pose].get(n, 0.0) for n in POSE_NAMES]
     x = np.array([mh.MACRO_DEFAULTS[m] for m in FIT_MACROS] + x0_angles + [1.0, 0.0, 0, 0, 0])
     lo = [0.0, mh.ADULT_AGE_MIN, 0.0, 0.0, 0.0, 0.0] + [POSE_BOUNDS[n][0] for n in POSE_NAMES]
     hi = [1.0, 1.0, 1.0, 1.0, 1.0, 1.0] + [POSE_BOUNDS[n][1] for n in POSE_NAMES]
@@ -224,7 +229,6 @@ def coarse_fit(scan_v: np.ndarray, scan_f: np.ndarray, pose: str) -> tuple[np.nd
     h_scan = scan_v[:, 2].max() - scan_v[:, 2].min()
     h_tmpl = t0[:, 2].max() - t0[:, 2].min()
     x[-5] = h_scan / h_tmpl
-    t0 = co.template(x)[: co.n_body]
 
     def trunk(p):
         z0, z1 = p[:, 2].min(), p[:, 2].max()
@@ -311,17 +315,14 @@ def nonrigid(
         _, near = cKDTree(x).query(scan_pts)
         dist_b = np.linalg.norm(x[near] - scan_pts, axis=1)
         ok_b = (np.einsum("ij,ij->i", xn[near], scan_pn) > NORMAL_COS_MIN) & (dist_b < limit)
-        w = ok_a.astype(np.float64)
-        rhs = target * w[:, None]
-        wb = np.bincount(near[ok_b], minlength=n) * (n / max(1, ok_b.sum()))
-        rhs += np.stack(
-            [np.bincount(near[ok_b], scan_pts[ok_b, a], minlength=n) for a in range(3)], 1
-        ) * (n / max(1, ok_b.sum()))
-        w = w + wb
+        # Scan-to-template pairs weigh as much in all as template-to-scan ones.
+        scale_b = n / max(1, int(ok_b.sum()))
+        w = ok_a + scale_b * np.bincount(near[ok_b], minlength=n)
+        rhs = target * ok_a[:, None] + scale_b * np.stack(
+            [np.bincount(near[ok_b], scan_pts[ok_b, a], minlength=n) for a in range(3)], axis=1
+        )
         stiffness = k * max(float(w.mean()), 1e-6)
-        a = (sp.diags(w) + stiffness * reg_base).tocsc()
-        # rhs for d: sum w (c - x0) ; x = x0 + d.
-        solve = splu(a)
+        solve = splu((sp.diags(w) + stiffness * reg_base).tocsc())
         d = np.stack([solve.solve(rhs[:, i] - w * x0[:, i]) for i in range(3)], axis=1)
         x = x0 + d
     return x
@@ -413,9 +414,7 @@ def rig_scan(
     report.macros = {k: float(v) for k, v in macros.items()}
     report.pose = {k: float(np.degrees(v)) for k, v in angles.items()}
     posed, _ = full_template(macros, angles)
-    c, s = np.cos(yaw), np.sin(yaw)
-    rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    posed = scale * posed @ rz.T + shift
+    posed = scale * posed @ heading(yaw).T + shift
     rig = template_rig()
     nb = rig.body_count
     report.coarse_rms_m = _rms_to(scan_v, faces, posed[:nb])

@@ -4,7 +4,8 @@ A person stands 1.0-2.3 m tall (`HEIGHT_RANGE_M`), so the height along the up ax
 of the units in `scenes.body.UNITS_M`. The up axis and the facing are the axis-aligned
 orientation (up one of +-X, +-Y, +-Z, front one of the four axes across it: 24 proper
 rotations) under which the scan, scaled to unit height, lies closest to the MakeHuman template
-in A- or T-pose (symmetric mean closest-point distance of surface samples): the head is at the
+in one of a few rest poses (`scenes.template_pose.DETECT_POSES`; symmetric mean
+closest-point distance of surface samples): the head is at the
 top and the face and toes point forward. The result is a rotation taking file axes to the
 canonical frame (Z up, faces -Y, left +X; `scenes.frames`), so left and right follow.
 
@@ -26,9 +27,13 @@ HEIGHT_RANGE_M = (1.0, 2.3)
 #: Surface samples compared per orientation.
 FRAME_SAMPLES = 2000
 #: Largest symmetric mean distance to the template (fraction of the height) that still counts
-#: as a person in a rest pose. Built-in bodies in A- or T-pose score 0.005-0.015 at any
-#: topology; a person with arms down about 0.03; a box or a sphere 0.06 and more.
+#: as a person in a rest pose. MakeHuman bodies of any shape in the rest poses, at any
+#: topology, score 0.010-0.018; a 1.7 m box, cylinder or capsule 0.043-0.047.
 MATCH_LIMIT = 0.035
+#: The template pose that means "arms at the sides" and the score below which a scan closer to
+#: it than to every rest pose is refused as such (arms-down MakeHuman bodies: ~0.01).
+ARMS_DOWN = "arms down"
+ARMS_DOWN_LIMIT = 0.025
 AXES = {"X": 0, "Y": 1, "Z": 2}
 
 
@@ -43,7 +48,8 @@ class ScanFrame:
         up: the file's up axis, e.g. "+Y" or "-Z".
         front: the file axis the subject faces, e.g. "+Z".
         height_m: extent along the up axis, metres.
-        pose: "A" or "T", the template pose that matched best.
+        pose: the template pose that matched best (a name in
+            `scenes.template_pose.DETECT_POSES`).
         match: that match's symmetric mean distance as a fraction of the height.
     """
 
@@ -65,7 +71,7 @@ class ScanFrame:
         unit = self.unit or f"{self.unit_m:g} m"
         return (
             f"unit {unit}, up {self.up}, facing {self.front}, height {self.height_m:.3f} m, "
-            f"{self.pose}-pose (template match {100 * self.match:.1f} % of the height)"
+            f"{self.pose} pose (template match {100 * self.match:.1f} % of the height)"
         )
 
 
@@ -177,32 +183,42 @@ def detect_frame(
     from scipy.spatial import cKDTree
 
     from scenes.autorig import template_surface
-    from scenes.template_pose import template_rig
+    from scenes.template_pose import DETECT_POSES, template_rig
 
     up_axis = parse_axis(up) if up else None
     samples = surface_samples(vertices, faces, FRAME_SAMPLES)
     templates = {}
-    for pose in ("A", "T"):
+    for pose in DETECT_POSES:
         t = normalise(
             surface_samples(template_surface(pose), template_rig().faces, FRAME_SAMPLES, 2)
         )
         templates[pose] = (cKDTree(t), t)
-    best = None
+    best: dict[bool, tuple] = {}  # arms down or not -> (score, rot, up, front, pose)
     for rot, up_label, front_label in candidate_rotations(up_axis):
         p = normalise(samples @ rot.T)
         for pose, (tree, pts) in templates.items():
             score = _match(p, tree, pts)
-            if best is None or score < best[0]:
-                best = (score, rot, up_label, front_label, pose)
-    score, rot, up_label, front_label, pose = best
+            down = pose == ARMS_DOWN
+            if down not in best or score < best[down][0]:
+                best[down] = (score, rot, up_label, front_label, pose)
+    score, rot, up_label, front_label, pose = best[False]
+    arms_down = best[True][0] < min(score, ARMS_DOWN_LIMIT)
+    if arms_down:
+        rot, up_label, front_label = best[True][1:4]
     along = (vertices @ rot.T)[:, 2]
     height = float(along.max() - along.min())
     unit_m, unit_name = pick_unit(height, unit, where)
+    if arms_down:
+        raise SkinError(
+            f"{where}: found a person {height * unit_m:.3f} m tall (up {up_label}, facing "
+            f"{front_label}) with the arms down at the sides; expected a rest pose with the "
+            "arms away from the body (A-pose or T-pose), so that arms and torso can be told apart"
+        )
     if score > MATCH_LIMIT:
         raise SkinError(
             f"{where}: does not look like a person standing in an A- or T-pose: found "
             f"{height * unit_m:.3f} m tall along {up_label}, closest to the template's "
-            f"{pose}-pose facing {front_label} but {100 * score:.1f} % of the height off on "
+            f"{pose} pose facing {front_label} but {100 * score:.1f} % of the height off on "
             f"average (at most {100 * MATCH_LIMIT:.1f} % expected; arms must be away from the "
             "body, legs apart or together, no props)"
         )

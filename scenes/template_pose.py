@@ -44,6 +44,18 @@ POSE_TABLE: tuple[tuple[str, str, tuple[float, float, float]], ...] = (
 POSE_NAMES: tuple[str, ...] = tuple(name for name, _, _ in POSE_TABLE)
 #: The T-pose: the rest A-pose with both upper arms raised to horizontal.
 T_POSE_ANGLES: dict[str, float] = {"arm_abduct_l": 0.85, "arm_abduct_r": 0.85}
+_LEGS_APART = {"leg_abduct_l": 0.3, "leg_abduct_r": 0.3}
+#: Template poses a scan's orientation and pose are recognised by (`scenes.scan_frame`).
+#: Upper arms from the body: A 41 degrees, arms low 21, arms down 5. "arms down" is not a rest
+#: pose: it is there to be recognised and refused (arms closer than ~13 degrees to the body).
+DETECT_POSES: dict[str, dict[str, float]] = {
+    "A": {},
+    "T": dict(T_POSE_ANGLES),
+    "A, legs apart": dict(_LEGS_APART),
+    "T, legs apart": {**T_POSE_ANGLES, **_LEGS_APART},
+    "A, arms low": {"arm_abduct_l": -0.35, "arm_abduct_r": -0.35},
+    "arms down": {"arm_abduct_l": -0.63, "arm_abduct_r": -0.63},
+}
 #: Bounds of each pose parameter, radians.
 POSE_BOUNDS: dict[str, tuple[float, float]] = {
     "arm_abduct_l": (-0.6, 1.4),

@@ -62,9 +62,11 @@ class Scan:
 
 
 def random_macros(seed: int) -> dict[str, float]:
-    """Adult macros drawn uniformly (age 25-60 years, all others over their whole range)."""
+    """Adult macros drawn uniformly: age 25-60 years, height 0.05-0.85 (about 1.45-2.2 m;
+    MakeHuman's tallest, 2.45 m, is beyond a person's 2.3), the others over their whole range."""
     rng = np.random.default_rng(seed)
-    m = {k: float(rng.uniform(0.0, 1.0)) for k in ("gender", "muscle", "weight", "height")}
+    m = {k: float(rng.uniform(0.0, 1.0)) for k in ("gender", "muscle", "weight")}
+    m["height"] = float(rng.uniform(0.05, 0.85))
     m["age"] = float(rng.uniform(0.5, 0.77))
     m["proportions"] = float(rng.uniform(0.3, 1.0))
     return m
@@ -166,32 +168,47 @@ def run_case(scan: Scan, fit: bool = True) -> dict:
     return row
 
 
-def format_rows(rows: list[dict]) -> str:
-    """The accuracy table: per case, joint error mean / max (cm) per group, then totals."""
-    groups = [*JOINT_GROUPS, "digit landmarks"]
-    head = ["case", *groups, "all joints", "bones in", "rig s", "rig+fit s"]
-    lines = []
-    for r in rows:
-        cells = [r["case"]]
-        cells += [f"{r['groups'][g][0]:.2f} / {r['groups'][g][1]:.2f}" for g in groups]
-        cells.append(f"{r['mean_cm']:.2f} / {r['max_cm']:.2f}")
-        cells.append(f"{100 * r['bone_inside']:.2f} %" if "bone_inside" in r else "-")
-        cells.append(f"{r['rig_s']:.1f}")
-        cells.append(f"{r['total_s']:.1f}" if "total_s" in r else "-")
-        lines.append(cells)
-    out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    out += ["| " + " | ".join(c) + " |" for c in lines]
-    out.append("joint errors in cm, mean / max; bones in: bone vertices inside the skin")
-    return "\n".join(out)
+GROUP_NAMES = (*JOINT_GROUPS, "digit landmarks")
 
 
-def bench_skeleton(folder: Path, cases=CASES, fit: bool = True) -> list[dict]:
-    """Generate and run `cases`; returns the rows (see `run_case`)."""
+def table_head() -> str:
+    """The accuracy table's header lines (Markdown)."""
+    head = ["case", *GROUP_NAMES, "all joints", "bones in", "rig s", "rig+fit s"]
+    return "| " + " | ".join(head) + " |\n" + "|" + "---|" * len(head)
+
+
+def table_line(r: dict) -> str:
+    """One case of the accuracy table: joint error mean / max (cm) per group, then totals."""
+    cells = [r["case"]]
+    cells += [f"{r['groups'][g][0]:.2f} / {r['groups'][g][1]:.2f}" for g in GROUP_NAMES]
+    cells.append(f"{r['mean_cm']:.2f} / {r['max_cm']:.2f}")
+    cells.append(f"{100 * r['bone_inside']:.2f} %" if "bone_inside" in r else "-")
+    cells.append(f"{r['rig_s']:.1f}")
+    cells.append(f"{r['total_s']:.1f}" if "total_s" in r else "-")
+    return "| " + " | ".join(cells) + " |"
+
+
+def summary_line(rows: list[dict]) -> str:
+    """Over all cases: mean and worst joint error, lowest bones-inside share."""
+    means = [r["mean_cm"] for r in rows]
+    line = f"all cases: mean joint error {np.mean(means):.2f} cm, worst joint "
+    line += f"{max(r['max_cm'] for r in rows):.2f} cm"
+    inside = [r["bone_inside"] for r in rows if "bone_inside" in r]
+    if inside:
+        line += f", bone vertices inside the skin {100 * min(inside):.2f} % at least"
+    return line + " (joint errors in cm, mean / max per group)"
+
+
+def bench_skeleton(folder: Path, cases=CASES, fit: bool = True, echo=None) -> list[dict]:
+    """Generate and run `cases`; returns the rows (see `run_case`), each also handed to
+    `echo` as a table line when given."""
     folder.mkdir(parents=True, exist_ok=True)
     rows = []
     for i, (body, pose, topology, count, unit, up) in enumerate(cases):
         scan = make_scan(folder, body, pose, topology, count, unit, up, seed=i)
         rows.append(run_case(scan, fit=fit))
+        if echo:
+            echo(table_line(rows[-1]))
     return rows
 
 
@@ -283,7 +300,9 @@ if __name__ == "__main__":
     import sys
 
     out = Path(sys.argv[1] if len(sys.argv) > 1 else "out/bench_skeleton")
-    print(format_rows(bench_skeleton(out, fit="--no-fit" not in sys.argv)))
+    print(table_head(), flush=True)
+    rows = bench_skeleton(out, fit="--no-fit" not in sys.argv, echo=lambda t: print(t, flush=True))
+    print(summary_line(rows))
     lbs = lbs_comparison(out)
     print(
         f"LBS on the walk, frames {LBS_FRAMES[0]}:{LBS_FRAMES[1]}, RMS edge strain: "

@@ -217,6 +217,22 @@ def test_inside_fractions_count_parts_outside_the_skin():
     assert fat["min_m"] == pytest.approx(-0.005 * math.cos(math.pi / 20), abs=2e-5)
 
 
+def test_farthest_and_largest_share_bones_are_named_apart():
+    """A big bone poking far out with a small cap and a small bone wholly but barely outside:
+    the summary names the first for the distance and the second for the share."""
+    c, a = straight_muscle([0, 0, -0.01], [0, 0, 0.01], 5, 0.005)
+    poking = ("poking", *sphere(0.05, (0.08, 0.0, 0.0), subdivisions=3))  # out to 0.13
+    grazing = ("grazing", *sphere(0.004, (0.0, 0.0, 0.106), subdivisions=2))  # 0.002-0.01 out
+    crit = run(sphere(R_SKIN), [poking, grazing], [("m", c, a)])
+    bv = crit["bone_vertices_in_skin"]
+    assert bv["max_outside_name"] == "poking"
+    assert bv["max_outside_m"] == pytest.approx(0.13 - R_SKIN, abs=1e-3)
+    assert [w["name"] for w in bv["worst_bones"]] == ["grazing", "poking"]
+    line = next(x for x in format_criteria_table(crit).splitlines() if x.startswith("bone"))
+    assert "max 30.0 mm (poking), largest share out grazing (100.00 %)" in line
+    assert crit["muscle_samples_in_skin"]["max_outside_name"] == ""
+
+
 def _mirrored(v, f, permute_seed=None):
     """Mirror a mesh about x = 0 (faces flipped to stay outward), optionally reorder vertices."""
     mv, mf = mirror_x(v, 0.0), f[:, ::-1].copy()
