@@ -165,21 +165,33 @@ class _Coarse:
         self.base = asset.base_vertices[self.rows]
         self.weights = rig.weights[self.rows]
         self.faces_all = rig.faces
+        self._morphed: tuple | None = None
+        self._posed: tuple | None = None
         self.scan_samples = surface_samples(scan_v, scan_f, COARSE_SAMPLES, seed=1)
 
     def template(self, x: np.ndarray) -> np.ndarray:
-        """(S, 3) canonical metres of the sample rows for parameter vector `x`."""
+        """(S, 3) canonical metres of the sample rows for parameter vector `x`.
+
+        The morphed rows and the posed rows are kept for the last macros / pose seen: most
+        finite-difference steps change only the pose, or only scale, heading and placement.
+        """
         from scenes import makehuman as mh
         from scenes.template_pose import pose_points, to_canonical
 
         macros, angles, scale, yaw, shift = self.unpack(x)
-        tw = mh.target_weights(self.asset, macros)
-        offsets = (tw.astype(np.float32) @ self.deltas).astype(np.float64)
-        pts = to_canonical(self.base + offsets.reshape(-1, 3))
-        heads = np.add.reduceat(pts[self.head_idx], self.head_ptr[:-1], axis=0)
-        heads /= np.diff(self.head_ptr)[:, None]
-        posed = pose_points(pts, self.weights, heads, angles)
-        return scale * posed @ heading(yaw).T + shift
+        nm, npose = len(FIT_MACROS), len(POSE_NAMES)
+        key_m, key_p = x[:nm].tobytes(), x[: nm + npose].tobytes()
+        if self._morphed is None or self._morphed[0] != key_m:
+            tw = mh.target_weights(self.asset, macros)
+            offsets = (tw.astype(np.float32) @ self.deltas).astype(np.float64)
+            pts = to_canonical(self.base + offsets.reshape(-1, 3))
+            heads = np.add.reduceat(pts[self.head_idx], self.head_ptr[:-1], axis=0)
+            heads /= np.diff(self.head_ptr)[:, None]
+            self._morphed = (key_m, pts, heads)
+        if self._posed is None or self._posed[0] != key_p:
+            _, pts, heads = self._morphed
+            self._posed = (key_p, pose_points(pts, self.weights, heads, angles))
+        return scale * self._posed[1] @ heading(yaw).T + shift
 
     @staticmethod
     def unpack(x: np.ndarray):
@@ -394,6 +406,14 @@ def rig_scan(
     (`scenes.scan_frame.detect_frame`). Returns (Body, RigReport). Raises SkinError for a mesh
     that is not a plausible person in a rest pose.
     """
+    from threadpoolctl import threadpool_limits
+
+    # The work is many small matrix products and solves: BLAS threads only contend for cores.
+    with threadpool_limits(limits=1):
+        return _rig_scan(vertices, faces, where, unit, up, name)
+
+
+def _rig_scan(vertices, faces, where, unit, up, name):
     from scenes import makehuman as mh
     from scenes.body import Body
     from scenes.scan_frame import detect_frame

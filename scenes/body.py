@@ -41,9 +41,13 @@ from built-in bodies carry all of them.
 
 The skin must be a closed (watertight), consistently wound triangle mesh; it may be wound
 inward (it is then flipped). Exact duplicate vertices (STL, split seams) are welded and
-unreferenced vertices dropped before the checks. User skins carry no skinning weights: they get
-`nearest_bone_weights` (each vertex bound to its 2 nearest bones, weights proportional to
-1 / distance^2) so LBS baselines still run.
+unreferenced vertices dropped before the checks. User skins with a skeleton JSON carry no
+skinning weights: they get `nearest_bone_weights` (each vertex bound to its 2 nearest bones,
+weights proportional to 1 / distance^2) so LBS baselines still run.
+
+A skin without a skeleton JSON (`load_user_body(mesh)`) is rigged automatically by
+`scenes.autorig`: unit, up axis and facing from the mesh, the MakeHuman template registered
+to it, and its joints, landmarks and painted weights carried over.
 """
 
 from __future__ import annotations
@@ -107,8 +111,9 @@ class Body:
         landmarks: extra named skin points beyond the 31 joints, metres: for built-in bodies the
             centre of every MakeHuman joint cube (e.g. "joint-l-finger-2-3", "joint-l-toe-3-4"),
             which the fit uses to place finger and toe bones; empty for user skins.
-        lbs_painted: the LBS weights were painted by an artist (MakeHuman's cmu_mb weights),
-            not the `nearest_bone_weights` fallback of user skins.
+        lbs_painted: the LBS weights were painted by an artist (MakeHuman's cmu_mb weights:
+            built-in bodies, and scans rigged by `scenes.autorig`, which carries them over),
+            not the `nearest_bone_weights` fallback of user skins with a skeleton JSON.
     """
 
     name: str

@@ -265,7 +265,9 @@ def test_joint_outside_is_named(john_files, tmp_path):
          r"joints\.LeftLeg\.parent: expected 'LeftUpLeg'"),
         (lambda s: s["joints"]["Neck"].update(position=[0, 1]), r"joints\.Neck\.position"),
         (lambda s: s.update(unit="furlong"), r"field 'unit'"),
-        (lambda s: s.update(up="X"), r"field 'up'"),
+        (lambda s: s.update(up="W"), r"field 'up'"),
+        (lambda s: s.update(up="X"), r"field 'front' is required with up 'X'"),
+        (lambda s: s.update(up="-Z", front="+Z"), r"must be different axes"),
         (lambda s: s.update(format="bvh"), r"field 'format'"),
         (lambda s: s.update(units="cm"), r"unknown field\(s\) \['units'\]"),
     ],
@@ -337,3 +339,22 @@ def test_bodies_command(capsys, bodies):
     table = capsys.readouterr().out.splitlines()
     assert table[0].split()[:4] == ["name", "description", "height", "m"]
     assert table[1].startswith("john") and "average adult male" in table[1]
+
+
+def test_skeleton_json_in_a_files_own_unit_and_axes(bodies, tmp_path):
+    """A mesh written in centimetres with -X up and facing +Y loads with a skeleton JSON saved
+    in the same unit and axes, back to the canonical body."""
+    from scenes.frames import axes_to_canonical
+
+    john = bodies["john"]
+    rot = axes_to_canonical("-X", "+Y")
+    mesh = tmp_path / "john_cm.obj"
+    trimesh.Trimesh(john.vertices @ rot / 0.01, john.faces, process=False).export(mesh)
+    path = tmp_path / "john_cm.json"
+    save_skeleton_json(john, path, unit="cm", up="-X", front="+Y")
+    data = json.loads(path.read_text())
+    assert (data["unit"], data["up"], data["front"]) == ("cm", "-X", "+Y")
+    loaded = load_user_body(mesh, path)
+    assert np.allclose(loaded.vertices, john.vertices, atol=1e-6)
+    assert np.allclose(loaded.skeleton.heads, john.skeleton.heads, atol=1e-9)
+    assert np.allclose(loaded.landmarks["joint-l-finger-2-1"], john.landmarks["joint-l-finger-2-1"])

@@ -38,7 +38,9 @@ def test_help_process_under_one_second():
     assert elapsed < 1.0, f"--help took {elapsed:.2f} s"
 
 
-@pytest.mark.parametrize("command", ["bodies", "demo", "fit", "animate", "preview", "bench"])
+@pytest.mark.parametrize(
+    "command", ["bodies", "demo", "fit", "skeleton", "animate", "preview", "bench"]
+)
 def test_every_command_has_help(command):
     result = _run(command, "--help")
     assert result.returncode == 0
