@@ -49,8 +49,8 @@ BENDING = 4.0
 NORMAL_COS_MIN = 0.3
 #: Scan points matched back to the template per refresh (at most).
 SCAN_SAMPLES = 20000
-#: Influences per scan vertex of the transferred weights.
-LBS_INFLUENCES = 4
+#: Influences per scan vertex of the transferred weights (the template's vertices have up to 7).
+LBS_INFLUENCES = 7
 #: Depth below the skin of a joint pulled back inside, metres.
 INSIDE_DEPTH_M = 0.003
 #: Body vertices whose displacement a joint-cube vertex follows.

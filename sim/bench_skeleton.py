@@ -7,6 +7,10 @@ then decimation to N), jittered along the normals (`NOISE_M`), converted to cent
 millimetres and to Y up (faces +Z) or Z up (faces -Y), and written as an OBJ. Its true joints
 are the template's rig heads posed by forward kinematics. `anatomorph skeleton` / `fit
 --skin` then see only the OBJ.
+
+`python -m sim.bench_skeleton [OUT] [--no-fit] [--lbs-only]` prints the accuracy table of
+`CASES` (scans kept in OUT, default out/bench_skeleton) and the skinning comparison;
+`anatomorph bench skeleton` times `BENCH_CASE` against the targets.
 """
 
 from __future__ import annotations
@@ -234,24 +238,48 @@ def lbs_strain(body, clip: Path = LBS_CLIP, frames: tuple[int, int] = LBS_FRAMES
 
 def lbs_comparison(folder: Path, body: str = "john", count: int = 5000) -> dict:
     """LBS strain on a decimated built-in body with the transferred weights, against the
-    built-in body's own painted weights and against the nearest-bone fallback, same clip."""
+    built-in body's own painted weights (its own 13,380-vertex mesh and skeleton), against
+    those weights put on the same decimated mesh exactly (closest points of the true template
+    surface: what a perfect transfer gives at that resolution) and against the nearest-bone
+    fallback, all on the same clip. Ratios are to the built-in's own strain."""
     from dataclasses import replace
 
-    from scenes.body import builtin_body, load_user_body, nearest_bone_weights
+    from scenes import makehuman as mh
+    from scenes.autorig import full_template, transfer_weights
+    from scenes.body import BUILTIN_BODIES, builtin_body, load_user_body, nearest_bone_weights
+    from scenes.template_pose import template_rig
 
     scan = make_scan(folder, body, "A", "decimated", count, "cm", "Y")
     found = load_user_body(scan.path)
     own = lbs_strain(builtin_body(body))
     transferred = lbs_strain(found)
+    rig = template_rig()
+    truth, _ = full_template(mh.resolve_macros(BUILTIN_BODIES[body]["macros"]), {})
+    idx, w = transfer_weights(
+        truth[: rig.body_count], rig.faces, rig.weights[: rig.body_count], found.vertices
+    )
+    exact = lbs_strain(replace(found, lbs_indices=idx, lbs_weights=w))
     idx, w = nearest_bone_weights(found.vertices, found.skeleton)
     fallback = lbs_strain(replace(found, lbs_indices=idx, lbs_weights=w, lbs_painted=False))
     return {
         "case": scan.label,
         "own_rms": own,
         "transferred_rms": transferred,
+        "exact_rms": exact,
         "fallback_rms": fallback,
         "ratio": transferred / own,
+        "exact_ratio": exact / own,
     }
+
+
+def lbs_line(r: dict) -> str:
+    """One line of the skinning comparison."""
+    return (
+        f"{r['case']}: transferred {r['transferred_rms']:.4f} ({r['ratio']:.3f} x the built-in's "
+        f"own {r['own_rms']:.4f}; target <= {TARGET_LBS_RATIO}), painted weights put exactly "
+        f"on the same mesh {r['exact_rms']:.4f} ({r['exact_ratio']:.3f} x), nearest-bone "
+        f"fallback {r['fallback_rms']:.4f}"
+    )
 
 
 #: The timed case of `anatomorph bench skeleton` and its targets.
@@ -299,14 +327,13 @@ def bench_rows(repeats: int, row) -> dict:
 if __name__ == "__main__":
     import sys
 
-    out = Path(sys.argv[1] if len(sys.argv) > 1 else "out/bench_skeleton")
-    print(table_head(), flush=True)
-    rows = bench_skeleton(out, fit="--no-fit" not in sys.argv, echo=lambda t: print(t, flush=True))
-    print(summary_line(rows))
-    lbs = lbs_comparison(out)
-    print(
-        f"LBS on the walk, frames {LBS_FRAMES[0]}:{LBS_FRAMES[1]}, RMS edge strain: "
-        f"{lbs['case']} transferred weights {lbs['transferred_rms']:.4f}, built-in own painted "
-        f"weights {lbs['own_rms']:.4f} (ratio {lbs['ratio']:.3f}, target <= "
-        f"{TARGET_LBS_RATIO}), nearest-bone fallback {lbs['fallback_rms']:.4f}"
-    )
+    args = [a for a in sys.argv[1:] if not a.startswith("--")]
+    out = Path(args[0] if args else "out/bench_skeleton")
+    if "--lbs-only" not in sys.argv:
+        print(table_head(), flush=True)
+        fit = "--no-fit" not in sys.argv
+        rows = bench_skeleton(out, fit=fit, echo=lambda t: print(t, flush=True))
+        print(summary_line(rows))
+    print(f"LBS on the walk, frames {LBS_FRAMES[0]}:{LBS_FRAMES[1]}, RMS edge strain:")
+    for count in (5000, 10000):
+        print(lbs_line(lbs_comparison(out, count=count)), flush=True)
