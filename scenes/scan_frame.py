@@ -35,6 +35,8 @@ MATCH_LIMIT = 0.035
 ARMS_DOWN = "arms down"
 ARMS_DOWN_LIMIT = 0.025
 AXES = {"X": 0, "Y": 1, "Z": 2}
+#: Orientations (best against the A-pose) compared with every template pose.
+SHORTLIST = 4
 
 
 @dataclass(frozen=True)
@@ -135,11 +137,10 @@ def normalise(points: np.ndarray) -> np.ndarray:
     return p
 
 
-def _match(a: np.ndarray, tree_b, b_tree_pts: np.ndarray) -> float:
-    from scipy.spatial import cKDTree
-
+def _match(a: np.ndarray, tree_a, b: np.ndarray, tree_b) -> float:
+    """Symmetric mean closest-point distance of point sets `a` and `b` (with their trees)."""
     d_ab, _ = tree_b.query(a)
-    d_ba, _ = cKDTree(a).query(b_tree_pts)
+    d_ba, _ = tree_a.query(b)
     return 0.5 * (float(d_ab.mean()) + float(d_ba.mean()))
 
 
@@ -193,11 +194,19 @@ def detect_frame(
             surface_samples(template_surface(pose), template_rig().faces, FRAME_SAMPLES, 2)
         )
         templates[pose] = (cKDTree(t), t)
-    best: dict[bool, tuple] = {}  # arms down or not -> (score, rot, up, front, pose)
+    # Every orientation against the first pose, then the best few against all poses.
+    first = next(iter(templates.values()))
+    scored = []
     for rot, up_label, front_label in candidate_rotations(up_axis):
         p = normalise(samples @ rot.T)
+        tree_p = cKDTree(p)
+        score = _match(p, tree_p, first[1], first[0])
+        scored.append((score, rot, up_label, front_label, p, tree_p))
+    scored.sort(key=lambda item: item[0])
+    best: dict[bool, tuple] = {}  # arms down or not -> (score, rot, up, front, pose)
+    for _, rot, up_label, front_label, p, tree_p in scored[:SHORTLIST]:
         for pose, (tree, pts) in templates.items():
-            score = _match(p, tree, pts)
+            score = _match(p, tree_p, pts, tree)
             down = pose == ARMS_DOWN
             if down not in best or score < best[down][0]:
                 best[down] = (score, rot, up_label, front_label, pose)

@@ -48,7 +48,7 @@ def test_frames_are_proper_rotations():
 
 def test_scan_frame_joints_and_weights(scan, rigged):
     body, report = rigged
-    assert any("unit mm, up +Y, facing +Z" in line and "T-pose" in line for line in report)
+    assert any("unit mm, up +Y, facing +Z" in line and "T pose" in line for line in report)
     errors = joint_errors_cm(scan, body)
     joints = np.concatenate([errors[g] for g in errors if g != "digit landmarks"])
     assert len(joints) == len(JOINT_NAMES)
