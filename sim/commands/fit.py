@@ -22,11 +22,13 @@ def load_body(args: argparse.Namespace, report: list[str] | None = None):
     template; its summary lines go to `report`)."""
     from scenes.body import builtin_body, load_user_body
 
+    unit, up = getattr(args, "unit", None), getattr(args, "up", None)
+    if (unit or up) and (args.body or args.skeleton):
+        raise InputError(
+            "--unit / --up are for a --skin without --skeleton (a skeleton JSON gives its own)"
+        )
     if args.body:
         return builtin_body(args.body)
-    if args.skeleton and (getattr(args, "unit", None) or getattr(args, "up", None)):
-        raise InputError("--unit / --up: the skeleton JSON gives the unit and axes")
-    unit, up = getattr(args, "unit", None), getattr(args, "up", None)
     return load_user_body(args.skin, args.skeleton, unit=unit, up=up, report=report)
 
 
