@@ -57,6 +57,10 @@ INSIDE_DEPTH_M = 0.003
 CUBE_NEIGHBOURS = 24
 
 
+class RegistrationError(RuntimeError):
+    """Numerical trouble while registering the template (the CLI exits with status 3)."""
+
+
 @functools.lru_cache(maxsize=8)
 def template_surface(pose: str = "A") -> np.ndarray:
     """(13380, 3) canonical-metre body vertices of the default template in one of
@@ -447,6 +451,11 @@ def _rig_scan(vertices, faces, where, unit, up, name):
     moved = posed.copy()
     moved[:nb] = reg
     moved[nb:] += np.einsum("ck,cka->ca", w, (reg - posed[:nb])[idx])
+    if not np.all(np.isfinite(moved)):
+        raise RegistrationError(
+            f"{where}: the template registration diverged (non-finite positions after the "
+            f"{'coarse' if not np.all(np.isfinite(posed)) else 'non-rigid'} fit)"
+        )
     report.seconds["register"] = time.perf_counter() - t
 
     t = time.perf_counter()

@@ -107,11 +107,19 @@ def test_implausible_meshes_are_refused_before_slow_work(tmp_path, scan):
         load_user_body(scan.path, unit="m")
 
 
-def test_fit_without_a_skeleton_uses_the_transferred_weights(rigged):
-    from fitting.fit import fit_body
+def test_fit_without_a_skeleton_uses_the_transferred_weights(scan, tmp_path, capsys):
+    """`anatomorph fit --skin scan.obj` with no skeleton: rigged, fitted, weights marked
+    painted (so the skin anchoring's "auto" bone weights take them)."""
+    from sim.cli import main
 
-    body, _ = rigged
-    model = fit_body(body)
-    assert model.metadata["lbs_weights"] == "painted"
-    assert model.anchors.stats["skin_weighted_vertices"] > 0
-    assert model.metadata["criteria"]["bone_vertices_in_skin"]["fraction"] >= 0.98
+    out, report = tmp_path / "scan.fit.npz", tmp_path / "report.json"
+    args = ["fit", "--skin", str(scan.path), "-o", str(out), "--report", str(report)]
+    assert main([*args, "--no-picture", "--no-mjcf"]) == 0
+    printed = capsys.readouterr().out
+    assert "scan frame: unit mm, up +Y, facing +Z" in printed
+    assert "bone vertices inside skin" in printed
+    meta = json.loads(report.read_text())
+    assert meta["lbs_weights"] == "painted"
+    assert meta["criteria"]["bone_vertices_in_skin"]["fraction"] >= 0.98
+    assert out.stat().st_size > 1_000_000
+    assert main(["fit", "--body", "john", "-o", str(out), "--unit", "cm"]) == 2
