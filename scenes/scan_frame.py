@@ -37,6 +37,8 @@ ARMS_DOWN_LIMIT = 0.025
 AXES = {"X": 0, "Y": 1, "Z": 2}
 #: Orientations (best against the A-pose) compared with every template pose.
 SHORTLIST = 4
+#: A scan turned about its vertical by up to this much (degrees) is turned back to face front.
+HEADING_RANGE_DEG = 32.0
 
 
 @dataclass(frozen=True)
@@ -44,7 +46,8 @@ class ScanFrame:
     """How a scan's file coordinates map to the canonical frame.
 
     Attributes:
-        rotation: (3, 3) proper rotation, canonical = unit_m * rotation @ file point.
+        rotation: (3, 3) proper rotation, canonical = unit_m * rotation @ file point (the
+            axis-aligned rotation of `up` / `front`, then the `heading_deg` turn).
         unit_m: metres per file unit.
         unit: the unit's name ("m", "dm", "cm", "mm"), or "" for a number given by the user.
         up: the file's up axis, e.g. "+Y" or "-Z".
@@ -53,6 +56,8 @@ class ScanFrame:
         pose: the template pose that matched best (a name in
             `scenes.template_pose.DETECT_POSES`).
         match: that match's symmetric mean distance as a fraction of the height.
+        heading_deg: the turn about the vertical, after the axis-aligned rotation, that
+            makes the subject face front (included in `rotation`).
     """
 
     rotation: np.ndarray
@@ -63,17 +68,26 @@ class ScanFrame:
     height_m: float
     pose: str
     match: float
+    heading_deg: float = 0.0
 
     def to_canonical(self, points: np.ndarray) -> np.ndarray:
         """File points (..., 3) -> canonical metres."""
         return (np.asarray(points, dtype=np.float64) @ self.rotation.T) * self.unit_m
 
+    def axes_from_canonical(self, points: np.ndarray) -> np.ndarray:
+        """Canonical points (..., 3) -> the file's axes turned back by `heading_deg` only (still
+        metres): what a skeleton JSON with `up` / `front` labels describes."""
+        turn = heading_rotation(np.radians(self.heading_deg))
+        return np.asarray(points, dtype=np.float64) @ turn
+
     def describe(self) -> str:
         """One line: unit, up, front, height, pose."""
         unit = self.unit or f"{self.unit_m:g} m"
+        turned = f" turned {self.heading_deg:+.0f} deg" if self.heading_deg else ""
         return (
-            f"unit {unit}, up {self.up}, facing {self.front}, height {self.height_m:.3f} m, "
-            f"{self.pose} pose (template match {100 * self.match:.1f} % of the height)"
+            f"unit {unit}, up {self.up}, facing {self.front}{turned}, "
+            f"height {self.height_m:.3f} m, {self.pose} pose "
+            f"(template match {100 * self.match:.1f} % of the height)"
         )
 
 
@@ -231,4 +245,41 @@ def detect_frame(
             f"average (at most {100 * MATCH_LIMIT:.1f} % expected; arms must be away from the "
             "body, legs apart or together, no props)"
         )
-    return ScanFrame(rot, unit_m, unit_name, up_label, front_label, height * unit_m, pose, score)
+    tree, pts = templates[pose]
+    yaw, score = _refine_heading(samples @ rot.T, tree, pts, score)
+    return ScanFrame(
+        heading_rotation(yaw) @ rot,
+        unit_m,
+        unit_name,
+        up_label,
+        front_label,
+        height * unit_m,
+        pose,
+        score,
+        float(np.degrees(yaw)),
+    )
+
+
+def heading_rotation(yaw: float) -> np.ndarray:
+    """(3, 3) rotation by `yaw` radians about the canonical vertical (Z)."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _refine_heading(points: np.ndarray, tree, pts: np.ndarray, score: float):
+    """The turn about the vertical within +-`HEADING_RANGE_DEG` (whole-degree steps, coarse
+    to fine) that brings axis-aligned `points` closest to the template; (yaw rad, score)."""
+    from scipy.spatial import cKDTree
+
+    best_yaw, best = 0.0, score
+    for step in (8.0, 2.0, 1.0):
+        centre = best_yaw
+        for k in (-2, -1, 1, 2) if step < 8.0 else range(-4, 5):
+            yaw = centre + np.radians(step * k)
+            if abs(np.degrees(yaw)) > HEADING_RANGE_DEG or k == 0:
+                continue
+            p = normalise(points @ heading_rotation(yaw).T)
+            value = _match(p, cKDTree(p), pts, tree)
+            if value < best:
+                best_yaw, best = yaw, value
+    return best_yaw, best

@@ -136,28 +136,35 @@ def make_scan(
     return Scan(path, heads, landmarks, len(v), label)
 
 
-def joint_errors_cm(scan: Scan, found) -> dict[str, np.ndarray]:
-    """Per group, the joint errors (cm) of a found `Body` against the scan's truth."""
+def joint_errors_cm(scan: Scan, found, frame) -> dict[str, np.ndarray]:
+    """Per group, the joint errors (cm) of a found `Body` against the scan's truth; `frame`
+    (the `ScanFrame` found) turns the found points back by its heading, into the truth's
+    axes (the file's)."""
     from scenes.skeleton import JOINT_INDEX
 
-    err = np.linalg.norm(found.skeleton.heads - scan.heads, axis=1) * 100.0
+    heads = frame.axes_from_canonical(found.skeleton.heads)
+    err = np.linalg.norm(heads - scan.heads, axis=1) * 100.0
     out = {g: err[[JOINT_INDEX[n] for n in names]] for g, names in JOINT_GROUPS.items()}
     digits = sorted(k for k in scan.landmarks if "finger" in k or "toe-" in k)
     out["digit landmarks"] = np.array(
-        [100.0 * np.linalg.norm(found.landmarks[k] - scan.landmarks[k]) for k in digits]
+        [
+            100.0
+            * np.linalg.norm(frame.axes_from_canonical(found.landmarks[k]) - scan.landmarks[k])
+            for k in digits
+        ]
     )
     return out
 
 
 def run_case(scan: Scan, fit: bool = True) -> dict:
     """Rig (and fit) one scan; errors, bone vertices inside, seconds."""
-    from scenes.body import load_user_body
+    from scenes.body import auto_rig_user_body
 
     t0 = time.perf_counter()
-    body = load_user_body(scan.path)
+    body, report = auto_rig_user_body(scan.path)
     t_rig = time.perf_counter() - t0
     row = {"case": scan.label, "vertices": scan.vertices, "rig_s": t_rig}
-    errs = joint_errors_cm(scan, body)
+    errs = joint_errors_cm(scan, body, report.scan_frame)
     row["groups"] = {g: (float(e.mean()), float(e.max())) for g, e in errs.items()}
     joints = np.concatenate([errs[g] for g in JOINT_GROUPS])
     row["mean_cm"], row["max_cm"] = float(joints.mean()), float(joints.max())

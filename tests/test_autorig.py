@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from scenes.body import load_user_body
+from scenes.body import auto_rig_user_body, load_user_body
 from scenes.errors import SkinError
 from scenes.frames import YUP_TO_CANONICAL, axes_to_canonical, axis_vector
 from scenes.inside import signed_distance
@@ -27,9 +27,8 @@ def scan(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def rigged(scan):
-    report: list[str] = []
-    body = load_user_body(scan.path, report=report)
-    return body, report
+    body, report = auto_rig_user_body(scan.path)
+    return body, report.lines(), report.scan_frame
 
 
 def test_frames_are_proper_rotations():
@@ -47,9 +46,9 @@ def test_frames_are_proper_rotations():
 
 
 def test_scan_frame_joints_and_weights(scan, rigged):
-    body, report = rigged
+    body, report, frame = rigged
     assert any("unit mm, up +Y, facing +Z" in line and "T pose" in line for line in report)
-    errors = joint_errors_cm(scan, body)
+    errors = joint_errors_cm(scan, body, frame)
     joints = np.concatenate([errors[g] for g in errors if g != "digit landmarks"])
     assert len(joints) == len(JOINT_NAMES)
     assert joints.mean() <= 1.5 and joints.max() <= 3.0, errors
@@ -69,10 +68,10 @@ def test_transferred_weights_match_the_template(scan, rigged):
     from scenes.template_pose import T_POSE_ANGLES, template_rig
     from sim.bench_skeleton import random_macros
 
-    body, _ = rigged
+    body, _, frame = rigged
     rig = template_rig()
     truth, _ = full_template(mh.resolve_macros(random_macros(7)), T_POSE_ANGLES)
-    _, near = cKDTree(truth[: rig.body_count]).query(body.vertices)
+    _, near = cKDTree(truth[: rig.body_count]).query(frame.axes_from_canonical(body.vertices))
     painted = rig.weights[near].argmax(axis=1)
     assert np.mean(body.lbs_indices[:, 0] == painted) > 0.95
 
@@ -88,9 +87,10 @@ def test_skeleton_command_writes_a_loadable_file(scan, rigged, tmp_path):
     picture = tmp_path / "scan.skeleton.png"
     assert picture.stat().st_size > 10_000
     loaded = load_user_body(scan.path, out)
-    body, _ = rigged
-    assert np.allclose(loaded.skeleton.heads, body.skeleton.heads, atol=1e-9)
-    assert np.allclose(loaded.vertices, body.vertices, atol=1e-12)
+    body, _, frame = rigged
+    turn = frame.axes_from_canonical  # the JSON describes the file's axes, no heading turn
+    assert np.allclose(loaded.skeleton.heads, turn(body.skeleton.heads), atol=1e-9)
+    assert np.allclose(loaded.vertices, turn(body.vertices), atol=1e-9)
     assert not loaded.lbs_painted  # a given skeleton gets the fallback weights
 
 

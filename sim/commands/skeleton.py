@@ -8,6 +8,23 @@ import time
 from sim.commands.outputs import check_output
 
 
+def unturned(body, frame):
+    """`body` with its points turned back by the frame's heading, so that the skeleton JSON's
+    axis labels (`up`, `front`) describe the mesh file exactly."""
+    from dataclasses import replace
+
+    from scenes.skeleton import Skeleton
+
+    sk = body.skeleton
+    turn = frame.axes_from_canonical
+    return replace(
+        body,
+        vertices=turn(body.vertices),
+        skeleton=Skeleton(sk.names, sk.parents, turn(sk.heads), turn(sk.tails)),
+        landmarks={k: turn(v) for k, v in body.landmarks.items()},
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     from scenes.body import auto_rig_user_body, save_skeleton_json
     from sim.commands.runtime import quiet_warp
@@ -18,7 +35,11 @@ def run(args: argparse.Namespace) -> int:
     body, report = auto_rig_user_body(args.mesh, unit=args.unit, up=args.up)
     frame = report.scan_frame
     save_skeleton_json(
-        body, output, unit=frame.unit or frame.unit_m, up=frame.up, front=frame.front
+        unturned(body, frame),
+        output,
+        unit=frame.unit or frame.unit_m,
+        up=frame.up,
+        front=frame.front,
     )
     written = [output]
     if not args.no_picture:
