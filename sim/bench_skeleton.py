@@ -41,8 +41,8 @@ JOINT_GROUPS: dict[str, tuple[str, ...]] = {
         "RightUpLeg", "RightLeg", "RightFoot", "RightToeBase",
     ),
 }  # fmt: skip
-#: The default cases: (body, pose, topology, vertices, unit, up).
-CASES: tuple[tuple[str, str, str, int, str, str], ...] = (
+#: The default cases: (body, pose, topology, vertices, unit, up[, turn about the vertical, deg]).
+CASES: tuple[tuple, ...] = (
     ("john", "A", "decimated", 5000, "cm", "Y"),
     ("mary", "T", "remeshed", 50000, "mm", "Z"),
     ("max", "A", "remeshed", 50000, "cm", "Z"),
@@ -51,6 +51,8 @@ CASES: tuple[tuple[str, str, str, int, str, str], ...] = (
     ("random:2", "T", "decimated", 5000, "cm", "Z"),
     ("random:3", "T", "remeshed", 50000, "cm", "Y"),
     ("random:4", "A", "decimated", 5000, "mm", "Z"),
+    ("random:5", "A", "decimated", 5000, "cm", "Z", 20.0),
+    ("random:6", "T", "remeshed", 50000, "mm", "Y", -15.0),
 )
 
 
@@ -101,14 +103,24 @@ def retessellate(
 
 
 def make_scan(
-    folder: Path, body: str, pose: str, topology: str, count: int, unit: str, up: str, seed=0
+    folder: Path,
+    body: str,
+    pose: str,
+    topology: str,
+    count: int,
+    unit: str,
+    up: str,
+    turn_deg: float = 0.0,
+    seed: int = 0,
 ) -> Scan:
-    """Write one case as an OBJ under `folder`; returns it with its true joints."""
+    """Write one case as an OBJ under `folder`, turned by `turn_deg` about the vertical;
+    returns it with its true joints (in the file's axes, metres)."""
     import trimesh
 
     from scenes import makehuman as mh
     from scenes.autorig import full_template, vertex_normals
     from scenes.body import BUILTIN_BODIES, UNITS_M
+    from scenes.scan_frame import heading_rotation
     from scenes.template_pose import T_POSE_ANGLES, posed_heads, template_rig
 
     if body.startswith("random:"):
@@ -121,6 +133,8 @@ def make_scan(
     nb = rig.body_count
     rows, rest_heads = full_template(macros, angles)
     heads = posed_heads(rest_heads, angles)
+    turn = heading_rotation(np.radians(turn_deg))
+    rows, heads = rows @ turn.T, heads @ turn.T
     asset = mh.load_asset()
     landmarks = {g: rows[r].mean(axis=0) for g, r in asset.joint_groups.items()}
     v, f = retessellate(rows[:nb], rig.faces, topology, count)
@@ -131,7 +145,11 @@ def make_scan(
         file_v = np.stack([file_v[:, 0], file_v[:, 2], -file_v[:, 1]], axis=1)
     folder.mkdir(parents=True, exist_ok=True)
     label = f"{body} {pose}-pose {topology} {len(v) // 1000}k {unit} {up}-up"
-    path = folder / f"{body.replace(':', '')}_{pose}_{topology}_{count}_{unit}_{up}.obj"
+    stem = f"{body.replace(':', '')}_{pose}_{topology}_{count}_{unit}_{up}"
+    if turn_deg:
+        label += f" turned {turn_deg:g} deg"
+        stem += f"_turn{turn_deg:g}"
+    path = folder / f"{stem}.obj"
     trimesh.Trimesh(file_v, f, process=False).export(path)
     return Scan(path, heads, landmarks, len(v), label)
 
@@ -215,8 +233,8 @@ def bench_skeleton(folder: Path, cases=CASES, fit: bool = True, echo=None) -> li
     `echo` as a table line when given."""
     folder.mkdir(parents=True, exist_ok=True)
     rows = []
-    for i, (body, pose, topology, count, unit, up) in enumerate(cases):
-        scan = make_scan(folder, body, pose, topology, count, unit, up, seed=i)
+    for i, case in enumerate(cases):
+        scan = make_scan(folder, *case, seed=i)
         rows.append(run_case(scan, fit=fit))
         if echo:
             echo(table_line(rows[-1]))

@@ -20,9 +20,10 @@ from sim.bench_skeleton import joint_errors_cm, make_scan
 
 @pytest.fixture(scope="module")
 def scan(tmp_path_factory):
-    """A random adult in a T-pose, decimated to 5k vertices, 1 mm noise, millimetres, Y up."""
+    """A random adult in a T-pose, decimated to 5k vertices, 1 mm noise, millimetres, Y up,
+    turned 12 degrees about the vertical."""
     folder = tmp_path_factory.mktemp("scan")
-    return make_scan(folder, "random:7", "T", "decimated", 5000, "mm", "Y", seed=3)
+    return make_scan(folder, "random:7", "T", "decimated", 5000, "mm", "Y", turn_deg=12.0, seed=3)
 
 
 @pytest.fixture(scope="module")
@@ -48,6 +49,7 @@ def test_frames_are_proper_rotations():
 def test_scan_frame_joints_and_weights(scan, rigged):
     body, report, frame = rigged
     assert any("unit mm, up +Y, facing +Z" in line and "T pose" in line for line in report)
+    assert abs(frame.heading_deg + 12.0) <= 2.0
     errors = joint_errors_cm(scan, body, frame)
     joints = np.concatenate([errors[g] for g in errors if g != "digit landmarks"])
     assert len(joints) == len(JOINT_NAMES)
@@ -65,12 +67,14 @@ def test_transferred_weights_match_the_template(scan, rigged):
 
     from scenes import makehuman as mh
     from scenes.autorig import full_template
+    from scenes.scan_frame import heading_rotation
     from scenes.template_pose import T_POSE_ANGLES, template_rig
     from sim.bench_skeleton import random_macros
 
     body, _, frame = rigged
     rig = template_rig()
     truth, _ = full_template(mh.resolve_macros(random_macros(7)), T_POSE_ANGLES)
+    truth = truth @ heading_rotation(np.radians(12.0)).T
     _, near = cKDTree(truth[: rig.body_count]).query(frame.axes_from_canonical(body.vertices))
     painted = rig.weights[near].argmax(axis=1)
     assert np.mean(body.lbs_indices[:, 0] == painted) > 0.95
