@@ -271,17 +271,18 @@ def lbs_comparison(folder: Path, body: str = "john", count: int = 5000) -> dict:
 
     from scenes import makehuman as mh
     from scenes.autorig import full_template, transfer_weights
-    from scenes.body import BUILTIN_BODIES, builtin_body, load_user_body, nearest_bone_weights
+    from scenes.body import BUILTIN_BODIES, auto_rig_user_body, builtin_body, nearest_bone_weights
     from scenes.template_pose import template_rig
 
     scan = make_scan(folder, body, "A", "decimated", count, "cm", "Y")
-    found = load_user_body(scan.path)
+    found, report = auto_rig_user_body(scan.path)
     own = lbs_strain(builtin_body(body))
     transferred = lbs_strain(found)
     rig = template_rig()
     truth, _ = full_template(mh.resolve_macros(BUILTIN_BODIES[body]["macros"]), {})
+    in_file_axes = report.scan_frame.axes_from_canonical(found.vertices)
     idx, w = transfer_weights(
-        truth[: rig.body_count], rig.faces, rig.weights[: rig.body_count], found.vertices
+        truth[: rig.body_count], rig.faces, rig.weights[: rig.body_count], in_file_axes
     )
     exact = lbs_strain(replace(found, lbs_indices=idx, lbs_weights=w))
     idx, w = nearest_bone_weights(found.vertices, found.skeleton)
