@@ -16,15 +16,19 @@ def _write_json_atomically(path: Path, payload: dict) -> None:
     write_text_atomic(path, json.dumps(payload, indent=1, sort_keys=True) + "\n")
 
 
-def load_body(args: argparse.Namespace):
-    """The Body named by --body, or read from --skin/--skeleton."""
+def load_body(args: argparse.Namespace, report: list[str] | None = None):
+    """The Body named by --body, or read from --skin (with --skeleton, or rigged from the
+    template; its summary lines go to `report`)."""
     from scenes.body import builtin_body, load_user_body
 
+    unit, up = getattr(args, "unit", None), getattr(args, "up", None)
+    if (unit or up) and (args.body or args.skeleton):
+        raise InputError(
+            "--unit / --up are for a --skin without --skeleton (a skeleton JSON gives its own)"
+        )
     if args.body:
         return builtin_body(args.body)
-    if not args.skeleton:
-        raise InputError("--skin needs --skeleton SKELETON.json (joint positions, see README)")
-    return load_user_body(args.skin, args.skeleton)
+    return load_user_body(args.skin, args.skeleton, unit=unit, up=up, report=report)
 
 
 def output_paths(args: argparse.Namespace) -> dict[str, Path | None]:
@@ -62,7 +66,10 @@ def run(args: argparse.Namespace) -> int:
     params = apply_settings(FitParams(), parse_assignments(args.set))
     quiet_warp()
     start = time.perf_counter()
-    body = load_body(args)
+    rig_lines: list[str] = []
+    body = load_body(args, rig_lines)
+    if rig_lines:
+        print("\n".join(rig_lines))
     bar = Progress("fit", "stage", total=len(STAGES))
 
     def progress(stage: str) -> None:
