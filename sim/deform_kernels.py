@@ -661,18 +661,19 @@ def relax_springs(
     xv = x[v]
     start = offsets[v]
     end = offsets[v + 1]
-    # Edge targets u + s d (s = rest / |d| for a stretched edge, else 1: the target is v
-    # itself), summed with the stiffness applied once. A while loop compiles to a tighter CPU
-    # loop than range() (no step-sign logic): about 15 % of this kernel.
+    # Edge targets u + s d (s = rest / max(|d|, rest): 1 for an edge no longer than its rest
+    # length, the target is then v itself), summed with the stiffness applied once. Branchless:
+    # whether an edge is stretched varies from edge to edge, and a branch on it mispredicts
+    # (the relaxation ran twice as slow). A while loop compiles to a tighter CPU loop than
+    # range() (no step-sign logic): about 15 % of this kernel.
     edge_sum = wp.vec3(0.0, 0.0, 0.0)
     e = start
     while e < end:
         xu = x[neighbours[e]]
         d = xv - xu
         dd = wp.dot(d, d)
-        s = float(1.0)
-        if dd > rest_lengths[e] * rest_lengths[e]:
-            s = rest_lengths[e] / wp.sqrt(dd)
+        rest = rest_lengths[e]
+        s = rest / wp.sqrt(wp.max(dd, wp.max(rest * rest, EPS_LEN * EPS_LEN)))
         edge_sum += xu + s * d
         e += 1
     acc = anchor_stiffness * anchored[v] + inertia * predicted[v] + edge_stiffness * edge_sum
