@@ -12,7 +12,9 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import tokenize
 import zipfile
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -125,6 +127,15 @@ def load_container(
         raise
     except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as exc:
         raise ContainerError(f"{path}: corrupted header ({exc})") from None
-    except (zipfile.BadZipFile, ValueError, KeyError, OSError, EOFError) as exc:
+    except (
+        zipfile.BadZipFile,
+        zlib.error,
+        ValueError,
+        KeyError,
+        OSError,
+        EOFError,
+        SyntaxError,  # numpy parses each array's header as a Python literal
+        tokenize.TokenError,
+    ) as exc:
         raise ContainerError(f"{path}: corrupted or not an npz file ({exc})") from None
     return header["metadata"], arrays
