@@ -126,8 +126,11 @@ def test_sweep_writes_tables_and_plots(resumed):
         assert math.isfinite(run["metrics"]["jitter_ratio"])
         assert (run["metrics"]["anchor_residual_rms"] is None) == (run["method"] != "anatomorph")
         assert run["params"] is None or run["params"]["anchor_stiffness"] == 1.0
-    # Every metric but the bones' own jitter, against both parameters.
-    metrics = [m for m in doc["metrics"] if m != "jitter_bones"]
+    # Every numeric metric but the bones' own jitter, against both parameters (the worst
+    # places are names, in the tables only).
+    places = {m for r in doc["runs"] for m, v in r["metrics"].items() if isinstance(v, str)}
+    assert {"muscle_outside_worst_group", "bone_outside_worst"} <= places
+    metrics = [m for m in doc["metrics"] if m != "jitter_bones" and m not in places]
     expected = {out / "plots" / f"{m}-vs-{p}.png" for m in metrics for p in GRID}
     assert set(result.plots) == expected and len(expected) == 2 * len(metrics)
     for path in expected:
