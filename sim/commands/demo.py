@@ -19,7 +19,7 @@ def run(args: argparse.Namespace) -> int:
     from fitting.criteria import format_criteria_table
     from scenes.mocap import WALK
     from sim.animate import animate
-    from sim.commands.animate import CACHE_FOLDER, resolve_model
+    from sim.commands.animate import CACHE_FOLDER, format_floor, layer_table, resolve_model
     from sim.commands.outputs import check_output
     from sim.commands.progress import Progress
     from sim.commands.runtime import quiet_warp
@@ -55,6 +55,10 @@ def run(args: argparse.Namespace) -> int:
         f"deformation: skin volume |V/V0 - 1| mean {m['volume_mean_abs_dev']:.4f}, "
         f"max {m['volume_max_abs_dev']:.4f}; RMS edge strain {m['strain_rms']:.4f}"
     )
+    if result.floor:
+        print(format_floor(result.floor))
+    if result.layer_metrics:
+        print(layer_table(result.layer_metrics))
     first = result.first_frame
     frames = [first + round(i * (result.frames - 1) / 5) for i in range(6)]
     images = render_stage_frames(stage, frames, "side", 480, 360)
