@@ -70,3 +70,22 @@ def test_rom_run_keeps_the_kneecap_in_and_writes_closeups(model, tmp_path):
     from PIL import Image
 
     assert Image.open(picture).size[0] > 800  # ours beside LBS
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [(["--poses", "splits"], "unknown pose 'splits'"), (["--ramp", "0"], "--ramp 0")],
+)
+def test_rom_command_bad_options_are_one_line(tmp_path, extra, message):
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-m", "sim.cli", "rom", "john", "-o", str(tmp_path / "r.usdc"), *extra],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert out.returncode == 2
+    assert message in out.stderr and len(out.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "r.usdc").exists()

@@ -9,6 +9,7 @@ import json
 import sys
 from pathlib import Path
 
+from scenes.errors import InputError
 from sim.commands.outputs import check_output
 
 
@@ -25,6 +26,8 @@ def run(args: argparse.Namespace) -> int:
     output = check_output(args.output, (".usdc", ".usda"), inputs, "-o")
     params = apply_settings(SimParams(), parse_assignments(args.set))
     poses = select_poses(args.poses)
+    if not 1 <= args.ramp <= 1000:
+        raise InputError(f"--ramp {args.ramp}: expected a whole number of frames in 1..1000")
     pictures = (
         None
         if args.no_pictures
