@@ -402,6 +402,32 @@ def joint_regions(
     return region_faces, vertex_regions, (vf_off, vf_faces), denom
 
 
+def area_weighted_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(N, 3) unit vertex normals of a mesh (points (N, 3), faces (F, 3)): the normalised sum
+    of the area vectors of each vertex's triangles (0 where they cancel)."""
+    area = np.cross(
+        points[faces[:, 1]] - points[faces[:, 0]], points[faces[:, 2]] - points[faces[:, 0]]
+    )
+    normals = np.zeros_like(points)
+    for corner in range(3):
+        np.add.at(normals, faces[:, corner], area)
+    return normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-30)
+
+
+def first_slots(
+    eligible: np.ndarray, candidates: np.ndarray, k: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The first k eligible candidates of each row: eligible (R, C) bool, candidates (R, C)
+    int, nearest first. Returns slots (R, k) int32 (-1: unused), the kept mask (R, C) and each
+    kept candidate's slot (R, C) (meaningful where kept)."""
+    rank = np.cumsum(eligible, axis=1)
+    keep = eligible & (rank <= k)
+    slots = np.full((len(candidates), k), -1, dtype=np.int32)
+    rows, cols = np.nonzero(keep)
+    slots[rows, rank[rows, cols] - 1] = candidates[rows, cols]
+    return slots, keep, rank - 1
+
+
 def press_planes(
     points: np.ndarray,
     skin_vertices: np.ndarray,
@@ -425,19 +451,11 @@ def press_planes(
     x = np.asarray(points, dtype=np.float64)
     v = np.asarray(skin_vertices, dtype=np.float64)
     f = np.asarray(skin_faces, dtype=np.int64)
-    area = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    normals = np.zeros_like(v)
-    for corner in range(3):
-        np.add.at(normals, f[:, corner], area)
-    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-30)
+    normals = area_weighted_normals(v, f)
     near = cKDTree(v).query(x, k=min(candidates, len(v)))[1].reshape(len(x), -1)
     depth = -np.einsum("pcj,pcj->pc", x[:, None] - v[near], normals[near])  # (P, C)
     below = depth > 0.0
-    rank = np.cumsum(below, axis=1)
-    keep = below & (rank <= k)
-    out = np.full((len(x), k), -1, dtype=np.int32)
-    rows, cols = np.nonzero(keep)
-    out[rows, rank[rows, cols] - 1] = near[rows, cols]
+    out, keep, _ = first_slots(below, near, k)
     outside = ~below.any(axis=1)
     out[outside, 0] = near[outside, 0]
     least = np.where(keep, depth, np.inf).min(axis=1)
@@ -472,11 +490,7 @@ def bone_planes(
     v = np.asarray(skin_vertices, dtype=np.float64)
     b = np.asarray(bone_vertices, dtype=np.float64)
     f = np.asarray(bone_faces, dtype=np.int64)
-    area = np.cross(b[f[:, 1]] - b[f[:, 0]], b[f[:, 2]] - b[f[:, 0]])
-    normals = np.zeros_like(b)
-    for corner in range(3):
-        np.add.at(normals, f[:, corner], area)
-    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-30)
+    normals = area_weighted_normals(b, f)
     dist, near = cKDTree(b).query(v, k=candidates, distance_upper_bound=reach)
     found = np.isfinite(dist)
     near = np.where(found, near, 0)
@@ -484,13 +498,10 @@ def bone_planes(
     above = found & (height > 0.0)
     if allowed is not None:
         above &= allowed[np.arange(len(v))[:, None], np.asarray(bone_point_segments)[near]]
-    rank = np.cumsum(above, axis=1)
-    keep = above & (rank <= k)
-    slots = np.full((len(v), k), -1, dtype=np.int32)
+    slots, keep, slot = first_slots(above, near, k)
     limit = np.zeros((len(v), k))
     rows, cols = np.nonzero(keep)
-    slots[rows, rank[rows, cols] - 1] = near[rows, cols]
-    limit[rows, rank[rows, cols] - 1] = np.minimum(height[rows, cols], clearance)
+    limit[rows, slot[rows, cols]] = np.minimum(height[rows, cols], clearance)
     return normals, slots, limit
 
 
