@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-#: Target from issue 6: seconds for the writer itself to write 1,000 frames.
+#: Target: seconds for the writer itself to write 1,000 frames.
 TARGET_SECONDS_PER_1000 = 3.0
 
 

@@ -1,4 +1,4 @@
-"""Pull the scaled generic bones inside the skin (issue 3: >= 98 % of bone vertices inside).
+"""Pull the scaled generic bones inside the skin (target: >= 98 % of bone vertices inside).
 
 After steps 1-4 of §4.2 (`fitting.place_bones`) about 8 % of the bone vertices of a MakeHuman
 body lie outside its skin: MakeHuman places some joints differently from the generic model (the

@@ -25,7 +25,7 @@ import time
 
 import numpy as np
 
-#: Issue 5: one frame (13,380 vertices, 416 x 5 slices, 10 iterations) <= 5 ms warm on one core,
+#: Target: one frame (13,380 vertices, 416 x 5 slices, 10 iterations) <= 5 ms warm on one core,
 #: and at most 5x usd-core LBS on the same mesh.
 TARGET_STEP_MS = 5.0
 TARGET_LBS_RATIO = 5.0

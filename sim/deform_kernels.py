@@ -1,4 +1,4 @@
-"""Warp kernels of the per-frame deformation (issue 5) and of its rest-time anchoring queries.
+"""Warp kernels of the per-frame deformation and of its rest-time anchoring queries.
 
 Per frame, in this order (`sim.deformer.Deformer.step` launches them):
 

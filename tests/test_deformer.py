@@ -1,4 +1,4 @@
-"""Per-frame deformation (issue 5) on the real fitted `john`: rest and rigid motions exactly
+"""Per-frame deformation on the real fitted `john`: rest and rigid motions exactly
 reproduced, muscles bulging with their volume kept, joint collapse and candy-wrapper against
 usd-core linear blend skinning with MakeHuman's cmu_mb weights, the spring sweep on the CMU walk,
 same bits twice. Tolerances are stated with each check.

@@ -45,7 +45,7 @@ from scenes.errors import InputError
 FORMAT = "anatomorph-bench"
 FORMAT_VERSION = 1
 
-#: Issue 3: a whole warm fit within 10 s; direct morphing at least 20x faster than iterative.
+#: Targets: a whole warm fit within 10 s; direct morphing at least 20x faster than iterative.
 FIT_TARGET_MS = 10_000.0
 MORPH_SPEEDUP_TARGET = 20.0
 
@@ -176,7 +176,7 @@ _DRIVE_LABELS = {
 
 
 def _bench_drive(ctx: BenchContext, _module) -> dict:
-    """Issue 4: kinematic <= 0.2 ms/frame, tracked <= 5 ms/frame on the walk clip."""
+    """Targets: kinematic <= 0.2 ms/frame, tracked <= 5 ms/frame on the walk clip."""
     from sim.bench_drive import bench_drive
 
     bench_drive(ctx.body, frames=DRIVE_WARM_FRAMES, repeats=1)
@@ -193,7 +193,7 @@ def _bench_drive(ctx: BenchContext, _module) -> dict:
 
 
 def _bench_fit(ctx: BenchContext, _module) -> dict:
-    """Issue 3: whole warm fit <= 10 s; direct morphing >= 20x faster than the iterative one."""
+    """Targets: whole warm fit <= 10 s; direct morphing >= 20x faster than the iterative one."""
     from fitting.fit import FitParams, fit_body
     from scenes.body import builtin_body
 
