@@ -754,6 +754,8 @@ class Deformer:
         clearance (`press_planes`)."""
         import warp as wp
 
+        from fitting.criteria import slice_samples
+
         if not (isinstance(n_around, int) and n_around >= 3):
             raise InputError(f"n_around: expected an integer >= 3, got {n_around!r}")
         dev = self.device
@@ -765,11 +767,7 @@ class Deformer:
         ax = np.asarray(model.slice_axes, dtype=np.float64)
         sites = np.asarray(model.sites, dtype=np.float64)
         offsets = np.asarray(model.site_offsets, dtype=np.int64)
-        rings = (
-            c[:, :, None]
-            + np.cos(theta)[None, None, :, None] * ax[:, :, None, 0]
-            + np.sin(theta)[None, None, :, None] * ax[:, :, None, 1]
-        ).reshape(self.n_muscles, -1, 3)
+        rings = slice_samples(c, ax, n_around).reshape(self.n_muscles, -1, 3)
         rest = np.concatenate(
             [sites[offsets[:-1]][:, None], rings, sites[offsets[1:] - 1][:, None]], axis=1
         ).reshape(-1, 3)

@@ -15,41 +15,22 @@ import zipfile
 import numpy as np
 import pytest
 import trimesh
+from cli_helpers import error_line, run_cli, write_user_body
 
 from fitting.fitted_model import load_fitted_model
 from fitting.npz_io import HEADER_KEY, ContainerError
-from scenes.body import builtin_body, save_skeleton_json
 from scenes.errors import InputError
 from scenes.mocap import WALK
-from sim.cli import main
 from sim.commands.progress import Progress
 
 pytestmark = pytest.mark.usefixtures("keep_signal_handlers")
 SHORT = ("--frames", "1:3")
 
 
-def _cli(capsys, *args):
-    code = main([str(a) for a in args])
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def _one_line(err):
-    """The one error line of `err` (progress lines aside)."""
-    lines = [ln for ln in err.splitlines() if ln.startswith("anatomorph ")]
-    assert len(lines) == 1 and "Traceback" not in err, err
-    return lines[0]
-
-
 @pytest.fixture(scope="module")
 def john_files(tmp_path_factory):
     """john's skin (PLY) and skeleton JSON (metres, Z up), the template of the user files."""
-    folder = tmp_path_factory.mktemp("john")
-    body = builtin_body("john")
-    mesh = folder / "john.ply"
-    trimesh.Trimesh(np.array(body.vertices), np.array(body.faces), process=False).export(mesh)
-    skeleton = folder / "john.json"
-    save_skeleton_json(body, skeleton)
+    body, mesh, skeleton = write_user_body(tmp_path_factory.mktemp("john"), "john")
     return body, mesh, json.loads(skeleton.read_text())
 
 
@@ -77,8 +58,8 @@ def _write_user(folder, body, skeleton, *, mesh_scale=1.0, points=None, edit=Non
 
 def _fit_fails(capsys, tmp_path, mesh, skeleton, *words):
     out = tmp_path / "out" / "me.fit.npz"
-    code, _, err = _cli(capsys, "fit", "--skin", mesh, "--skeleton", skeleton, "-o", out)
-    line = _one_line(err)
+    code, _, err = run_cli(capsys, "fit", "--skin", mesh, "--skeleton", skeleton, "-o", out)
+    line = error_line(err)
     assert code == 2
     for w in words:
         assert w in line, line
@@ -176,8 +157,8 @@ def test_fit_files_with_a_list_header_or_empty_metadata(john_fit, capsys, tmp_pa
         with pytest.raises(ContainerError, match=name):
             load_fitted_model(bad)
         stage = tmp_path / f"{name}.usdc"
-        code, _, err = _cli(capsys, "animate", bad, "--motion", WALK, "-o", stage, *SHORT)
-        assert code == 2 and str(bad) in _one_line(err)
+        code, _, err = run_cli(capsys, "animate", bad, "--motion", WALK, "-o", stage, *SHORT)
+        assert code == 2 and str(bad) in error_line(err)
         assert not stage.exists()
 
 
@@ -212,7 +193,7 @@ def test_a_full_disk_is_one_line(john_fit, tmp_path, command):
         preexec_fn=_limited_file_size(3_000_000),
     )
     assert result.returncode == 2, result.stderr
-    line = _one_line(result.stderr)
+    line = error_line(result.stderr)
     assert "too large" in line.lower()
     leftovers = [p.name for p in tmp_path.iterdir()]
     assert leftovers == [], leftovers  # no temporary, and no MJCF without its model
@@ -237,8 +218,8 @@ def stage(john_fit, tmp_path_factory):
     ],
 )
 def test_preview_options(stage, capsys, tmp_path, extra, words):
-    code, _, err = _cli(capsys, "preview", stage, "-o", tmp_path / "p.gif", *extra)
-    assert code == 2 and words in _one_line(err)
+    code, _, err = run_cli(capsys, "preview", stage, "-o", tmp_path / "p.gif", *extra)
+    assert code == 2 and words in error_line(err)
     assert list(tmp_path.iterdir()) == []
 
 
@@ -248,8 +229,8 @@ def test_preview_of_a_truncated_stage_or_a_bvh(stage, capsys, tmp_path):
     disguised = tmp_path / "walk.usdc"
     disguised.write_bytes(WALK.read_bytes())
     for given, words in ((cut, "truncated"), (disguised, "cannot open"), (WALK, "USD stage")):
-        code, _, err = _cli(capsys, "preview", given, "-o", tmp_path / "p.png")
-        assert code == 2 and str(given) in _one_line(err) and words in err, err
+        code, _, err = run_cli(capsys, "preview", given, "-o", tmp_path / "p.png")
+        assert code == 2 and str(given) in error_line(err) and words in err, err
     assert not (tmp_path / "p.png").exists()
 
 
@@ -257,10 +238,10 @@ def test_preview_of_a_truncated_stage_or_a_bvh(stage, capsys, tmp_path):
     ("frames", "words"), [("5:2", "reversed"), ("0:0", "empty"), ("0:100000", "outside")]
 )
 def test_frames_say_empty_reversed_or_outside(john_fit, capsys, tmp_path, frames, words):
-    code, _, err = _cli(
+    code, _, err = run_cli(
         capsys, "animate", john_fit, "--motion", WALK, "-o", tmp_path / "w.usdc", "--frames", frames
     )
-    assert code == 2 and words in _one_line(err)
+    assert code == 2 and words in error_line(err)
 
 
 def _edited_walk(tmp_path, *, rename=None, jump_frame=None):
@@ -280,17 +261,17 @@ def _edited_walk(tmp_path, *, rename=None, jump_frame=None):
 def test_unmapped_joints_warn_and_strict_fails(john_fit, capsys, tmp_path):
     clip = _edited_walk(tmp_path, rename=("LThumb", "Gizmo"))
     stage = tmp_path / "w.usdc"
-    code, _, err = _cli(capsys, "animate", john_fit, "--motion", clip, "-o", stage, *SHORT)
+    code, _, err = run_cli(capsys, "animate", john_fit, "--motion", clip, "-o", stage, *SHORT)
     assert code == 0, err
     warnings = [ln for ln in err.splitlines() if "warning:" in ln]
     assert len(warnings) == 2
     assert "not mapped" in warnings[0] and warnings[0].endswith("Gizmo")
     assert "no BVH joint drives" in warnings[1] and warnings[1].endswith("LThumb")
     stage.unlink()
-    code, _, err = _cli(
+    code, _, err = run_cli(
         capsys, "animate", john_fit, "--motion", clip, "-o", stage, "--strict", *SHORT
     )
-    assert code == 2 and "unmapped BVH joints: Gizmo" in _one_line(err)
+    assert code == 2 and "unmapped BVH joints: Gizmo" in error_line(err)
     assert not stage.exists()
 
 
@@ -299,8 +280,8 @@ def test_impossible_motion_names_the_clip_frame(john_fit, capsys, tmp_path, mode
     clip = _edited_walk(tmp_path, jump_frame=7)
     stage = tmp_path / "w.usdc"
     args = ("animate", john_fit, "--motion", clip, "-o", stage, "--mode", mode, "--frames", "2:20")
-    code, _, err = _cli(capsys, *args)
-    assert code == 2 and "clip frame 7" in _one_line(err)
+    code, _, err = run_cli(capsys, *args)
+    assert code == 2 and "clip frame 7" in error_line(err)
     assert not stage.exists()
 
 

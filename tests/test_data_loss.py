@@ -11,42 +11,22 @@ import subprocess
 import sys
 import time
 
-import numpy as np
 import pytest
-import trimesh
+from cli_helpers import error_line, run_cli, write_user_body
 
 from scenes.atomic import atomic_output, stale_temporaries
-from scenes.body import builtin_body, save_skeleton_json
 from scenes.mocap import WALK
-from sim.cli import main
 
 pytestmark = pytest.mark.usefixtures("keep_signal_handlers")
 #: Clip frames of the quick runs.
 SHORT = ("--frames", "1:3")
 
 
-def _cli(capsys, *args):
-    code = main([str(a) for a in args])
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def _error_line(err):
-    """The one error line of `err` (progress lines aside)."""
-    lines = [ln for ln in err.splitlines() if ln.startswith("anatomorph ")]
-    assert len(lines) == 1 and "Traceback" not in err, err
-    return lines[0]
-
-
 @pytest.fixture(scope="module")
 def scan(tmp_path_factory):
     """john's skin as a user scan (PLY) with its skeleton JSON and a texture beside it."""
     folder = tmp_path_factory.mktemp("scan")
-    body = builtin_body("john")
-    mesh = folder / "scan.ply"
-    trimesh.Trimesh(np.array(body.vertices), np.array(body.faces), process=False).export(mesh)
-    skeleton = folder / "scan.json"
-    save_skeleton_json(body, skeleton)
+    _, mesh, skeleton = write_user_body(folder, "scan")
     return folder, mesh, skeleton
 
 
@@ -57,12 +37,12 @@ def _snapshot(folder):
 def test_report_on_the_skeleton_is_refused_before_work(scan, capsys, tmp_path):
     folder, mesh, skeleton = scan
     before = _snapshot(folder)
-    code, _, err = _cli(
+    code, _, err = run_cli(
         capsys, "fit", "--skin", mesh, "--skeleton", skeleton, "-o", tmp_path / "me.fit.npz",
         "--report", skeleton,
     )  # fmt: skip
     assert code == 2
-    assert "--report" in _error_line(err) and "input --skeleton" in err
+    assert "--report" in error_line(err) and "input --skeleton" in err
     assert _snapshot(folder) == before and list(tmp_path.iterdir()) == []
 
 
@@ -72,11 +52,11 @@ def test_fit_picture_never_replaces_a_texture_beside_the_scan(scan, capsys, tmp_
     shutil.copyfile(mesh, local)
     texture = tmp_path / "scan.png"
     texture.write_bytes(b"\x89PNG\r\n\x1a\n a texture of the user")
-    code, _, err = _cli(
+    code, _, err = run_cli(
         capsys, "fit", "--skin", local, "--skeleton", skeleton, "-o", tmp_path / "scan.fit.npz"
     )
     assert code == 2
-    assert "fit picture" in _error_line(err) and "--no-picture" in err
+    assert "fit picture" in error_line(err) and "--no-picture" in err
     assert texture.read_bytes().endswith(b"a texture of the user")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["scan.ply", "scan.png"]
 
@@ -88,11 +68,11 @@ def test_summary_json_on_an_input_is_refused(john_fit, capsys, tmp_path):
     shutil.copyfile(WALK, clip)
     stage = tmp_path / "walk.usdc"
     for summary, words in ((mapping, "input --mapping"), (clip, "expected a .json")):
-        code, _, err = _cli(
+        code, _, err = run_cli(
             capsys, "animate", john_fit, "--motion", clip, "--mapping", mapping, "-o", stage,
             "--summary-json", summary,
         )  # fmt: skip
-        assert code == 2 and words in _error_line(err)
+        assert code == 2 and words in error_line(err)
     assert mapping.read_text() == json.dumps({"Hips": "Hips"})
     assert clip.read_bytes() == WALK.read_bytes()
     assert not stage.exists()
@@ -111,17 +91,17 @@ def test_output_onto_the_fit_or_a_foreign_file_is_refused(john_fit, capsys, tmp_
         (("-o", tmp_path / "w.usdc", "--summary-json", gif / "s.json"), "not a folder"),
     ]
     for extra, words in cases:
-        code, _, err = _cli(capsys, "animate", john_fit, "--motion", WALK, *extra)
-        assert code == 2 and words in _error_line(err), (extra, err)
+        code, _, err = run_cli(capsys, "animate", john_fit, "--motion", WALK, *extra)
+        assert code == 2 and words in error_line(err), (extra, err)
     assert "the layout department" in foreign.read_text()
     assert gif.read_bytes() == b"GIF89a someone else's"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["shot.usda", "w.gif"]
-    code, _, err = _cli(capsys, "fit", "--body", "john", "-o", john_fit.parent)
-    assert code == 2 and "expected a .npz" in _error_line(err)
+    code, _, err = run_cli(capsys, "fit", "--body", "john", "-o", john_fit.parent)
+    assert code == 2 and "expected a .npz" in error_line(err)
     folder = tmp_path / "x.fit.npz"
     folder.mkdir()
-    code, _, err = _cli(capsys, "fit", "--body", "john", "-o", folder)
-    assert code == 2 and "existing folder" in _error_line(err)
+    code, _, err = run_cli(capsys, "fit", "--body", "john", "-o", folder)
+    assert code == 2 and "existing folder" in error_line(err)
     assert list(tmp_path.glob("*.xml")) == []
 
 
@@ -132,12 +112,12 @@ def test_animate_body_name_caches_apart_and_keeps_the_users_fit(john_fit, capsys
     os.utime(mine, (1_000_000_000, 1_000_000_000))
     before = mine.read_bytes()
     stage = tmp_path / "walk.usdc"
-    code, _, err = _cli(capsys, "animate", "john", "--motion", WALK, "-o", stage, *SHORT)
+    code, _, err = run_cli(capsys, "animate", "john", "--motion", WALK, "-o", stage, *SHORT)
     assert code == 0, err
     assert f"{mine} is left untouched" in err
     assert mine.read_bytes() == before and mine.stat().st_mtime == 1_000_000_000
     (cached,) = (tmp_path / ".anatomorph-cache").glob("john-*.fit.npz")
-    code, _out, err = _cli(capsys, "animate", "john", "--motion", WALK, "-o", stage, *SHORT)
+    code, _out, err = run_cli(capsys, "animate", "john", "--motion", WALK, "-o", stage, *SHORT)
     assert code == 0 and "(cached:" in err
     assert list((tmp_path / ".anatomorph-cache").iterdir()) == [cached]
     assert mine.read_bytes() == before
@@ -187,7 +167,7 @@ def test_sigkill_leftover_is_removed_by_the_next_run(john_fit, capsys, tmp_path)
         proc.kill()
     (left,) = _temporaries(tmp_path)
     assert f".pid{proc.pid}." in left
-    code, _, err = _cli(capsys, "animate", john_fit, "--motion", WALK, "-o", stage, *SHORT)
+    code, _, err = run_cli(capsys, "animate", john_fit, "--motion", WALK, "-o", stage, *SHORT)
     assert code == 0, err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["walk.usdc"]
 
@@ -258,7 +238,7 @@ def test_sweep_workers_end_with_their_parent_and_finished_runs_are_kept(
     done = {p.name: p.read_bytes() for p in runs.glob("[!.]*.json")}
     assert 1 <= len(done) < 5
     rerun = [a if a != "2" else "1" for a in args]  # in this process: no workers to start
-    code, text, err = _cli(capsys, *rerun)
+    code, text, err = run_cli(capsys, *rerun)
     assert code == 0, err
     assert f"{5 - len(done)} computed, {len(done)} already done, 0 failed" in text
     after = {p.name: p.read_bytes() for p in runs.glob("[!.]*.json")}
