@@ -56,6 +56,11 @@ VOLUME_JOINTS = tuple(
 )
 #: Weight of the neighbours' mean in each offset smoothing step (`SimParams.offset_smoothing`).
 OFFSET_SMOOTHING_RATE = 0.5
+#: Moves per frame of each muscle surface point's nearest skin vertex (`press_tracked`).
+TRACK_STEPS = 8
+#: A muscle surface point whose tracked skin vertex is this much (m) further than at rest asks the
+#: skin's BVH for its closest point instead (`press_tracked`).
+TRACK_SLACK = 0.005
 #: Skin tangent planes each muscle surface point is kept under (`press_planes`).
 PRESS_PLANES = 4
 #: Bone tangent planes each skin vertex is kept outside of (`bone_planes`), the distance (m)
@@ -115,7 +120,9 @@ class SimParams:
             what it had at rest (`sim.press_kernels.bone_clearance`); the kneecaps, the shins
             and the elbows stay under the skin. Negative: off.
         press_muscles: keep the muscles under the skin (`sim.press_kernels`): each muscle
-            surface point stays at least its clearance below the tangent plane of its skin point.
+            surface point stays at least its clearance below the tangent planes of the skin
+            vertices above it at rest and of the skin vertex nearest to it now (tracked from
+            frame to frame, with the skin's BVH where the skin has slid away).
         muscle_clearance: that clearance (m, >= 0): a point's depth below the skin at rest,
             at most this much (a point outside the skin at rest gets this much).
     """
@@ -426,6 +433,16 @@ def first_slots(
     rows, cols = np.nonzero(keep)
     slots[rows, rank[rows, cols] - 1] = candidates[rows, cols]
     return slots, keep, rank - 1
+
+
+def vertex_neighbours(faces: np.ndarray, n_vertices: int) -> tuple[np.ndarray, np.ndarray]:
+    """Each vertex's neighbours along the edges of triangles `faces` (F, 3), as CSR: offsets
+    (V + 1,) int32 and neighbours int32, each row sorted."""
+    f = np.asarray(faces, dtype=np.int64)
+    pairs = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    pairs = np.unique(np.concatenate([pairs, pairs[:, ::-1]]), axis=0)
+    offsets = np.concatenate([[0], np.cumsum(np.bincount(pairs[:, 0], minlength=n_vertices))])
+    return offsets.astype(np.int32), pairs[:, 1].astype(np.int32)
 
 
 def press_planes(
@@ -744,6 +761,7 @@ class Deformer:
         self._predicted = wp.empty(v, dtype=wp.vec3, device=device)
         self._has_history = False
         self._frame = None
+        self._skin_mesh = None
         self.setup_seconds = {
             "anchors": t_anchor - t0,
             "upload": time.perf_counter() - t_anchor,
@@ -775,6 +793,17 @@ class Deformer:
             rest, rest_skin, faces, PRESS_PLANES, self.params.muscle_clearance
         )
         self._press_vertices = wp.array(vertices.ravel(), dtype=wp.int32, device=dev)
+        offsets, neighbours = vertex_neighbours(faces, len(rest_skin))
+        self._neighbours = [
+            wp.array(offsets, dtype=wp.int32, device=dev),
+            wp.array(neighbours, dtype=wp.int32, device=dev),
+        ]
+        from scipy.spatial import cKDTree
+
+        distance, nearest = cKDTree(rest_skin).query(rest)
+        self._rest_nearest = wp.array(nearest.astype(np.int32), dtype=wp.int32, device=dev)
+        self._rest_distance = wp.array(distance.astype(np.float32), dtype=float, device=dev)
+        self._nearest = wp.clone(self._rest_nearest)
         self._clearance = wp.array(clearance.astype(np.float32), dtype=float, device=dev)
         self._muscle_points = wp.empty(len(rest), dtype=wp.vec3, device=dev)
         self._skin_normals = wp.empty(self.n_vertices, dtype=wp.vec3, device=dev)
@@ -868,7 +897,7 @@ class Deformer:
     def _launch_muscle_surface(self, skin, record: bool = False):
         import warp as wp
 
-        from sim.press_kernels import muscle_surface, vertex_normals
+        from sim.press_kernels import muscle_surface, press_tracked, vertex_normals
 
         normals = wp.launch(
             vertex_normals,
@@ -901,13 +930,44 @@ class Deformer:
             device=self.device,
             record_cmd=record,
         )
-        return [normals, surface]
+        if not self.params.press_muscles:
+            return [normals, surface]
+        # Its points are this skin buffer, refitted before each press (`step`); the tree is
+        # built once over the rest skin, which keeps it shallow for the poses near rest.
+        wp.copy(skin, self._rest_skin)
+        self._skin_mesh = wp.Mesh(points=skin, indices=self._faces)
+        tracked = wp.launch(
+            press_tracked,
+            dim=len(self._muscle_points),
+            inputs=[
+                skin,
+                self._skin_normals,
+                *self._neighbours,
+                self._faces,
+                *self._vert_faces,
+                self._press_vertices,
+                self._clearance,
+                self._rest_distance,
+                self._skin_mesh.id,
+                TRACK_SLACK,
+                PRESS_PLANES,
+                TRACK_STEPS,
+            ],
+            outputs=[self._nearest, self._muscle_points],
+            device=self.device,
+            record_cmd=record,
+        )
+        return [normals, surface, tracked]
 
     # -- frame --------------------------------------------------------------------------------
 
     def reset(self) -> None:
-        """Forget the previous frames (the next step has no inertia from the past)."""
+        """Forget the previous frames (the next step has no inertia from the past, and the
+        muscle press tracks the skin from where it was at rest)."""
+        import warp as wp
+
         self._has_history = False
+        wp.copy(self._nearest, self._rest_nearest)
 
     def _upload_motion(self, rotations, translations) -> None:
         rot = np.asarray(rotations, dtype=np.float64)
@@ -1311,6 +1371,8 @@ class Deformer:
             if name == "relax" and use_inertia and not self._has_history:
                 wp.copy(self._previous, target)
                 wp.copy(self._before, target)
+            if name == "press" and self._skin_mesh is not None:
+                self._skin_mesh.refit()
             if name == "relax" and self.skips_rigid:  # vertices an iteration skips stay anchored
                 for buffer in self._x[: min(p.iterations, 2)]:
                     wp.copy(buffer, target)

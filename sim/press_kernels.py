@@ -8,9 +8,13 @@ point below the tangent planes of a few skin vertices that were near it and abov
 (`sim.deformer.press_planes`): a point closer than its clearance to such a plane, or beyond it,
 moves along the plane's normal until it is the clearance inside. Several planes rather than
 one because the skin slides over the muscles: the plane of the one nearest vertex at rest
-tilts away in a crease and would let the muscle through.
+tilts away in a crease and would let the muscle through. `press_tracked` then follows the skin
+as it slides: each point keeps the skin vertex nearest to it from frame to frame and is pressed
+under that vertex's planes and its neighbours' (a muscle's chord that cuts across the inside of
+a deep bend meets skin that was elsewhere at rest).
 
-One thread per surface point, gathers only, so the same inputs give the same bits.
+One thread per surface point, gathers only, so the same inputs (and, for `press_tracked`, the
+same frames before them since the last `Deformer.reset`) give the same bits.
 """
 
 import warp as wp
@@ -126,3 +130,116 @@ def bone_clearance(
                 x = x + e * normal
         q += 1
     skin[v] = x
+
+
+@wp.kernel
+def press_tracked(
+    skin: wp.array[wp.vec3],
+    skin_normals: wp.array[wp.vec3],
+    neighbour_offsets: wp.array[wp.int32],
+    neighbours: wp.array[wp.int32],
+    skin_faces: wp.array[wp.int32],
+    vertex_face_offsets: wp.array[wp.int32],
+    vertex_faces: wp.array[wp.int32],
+    point_vertices: wp.array[wp.int32],
+    clearance: wp.array[float],
+    rest_distance: wp.array[float],
+    skin_mesh: wp.uint64,
+    slack: float,
+    n_planes: int,
+    steps: int,
+    nearest: wp.array[wp.int32],
+    points: wp.array[wp.vec3],
+):
+    """In place, per muscle surface point i (skin and points in metres):
+
+    1. nearest[i], or the nearer of its rest-time plane vertices point_vertices[i K .. i K + K
+       - 1] (K = n_planes, -1: unused), walks the skin's vertex graph (CSR neighbour_offsets,
+       neighbours) towards points[i]: at most `steps` moves, each to the nearest neighbour
+       while that is nearer.
+    2. If the vertex found is more than `slack` (m) further from the point than the point was
+       from the skin at rest (rest_distance[i]), the walk may be caught in a fold: the skin's
+       BVH (`skin_mesh`, refitted this frame) gives the closest skin point instead, its
+       nearest corner becomes the vertex, and a point outside the skin there (sign of the
+       query) is put clearance[i] under that closest point along its triangle's normal.
+    3. The point is taken below the tangent planes of the vertex, of its neighbours and of its
+       triangles by clearance[i], one after the other as in `muscle_surface`.
+
+    The walk starts from the last frame's vertex, so it follows the skin as it slides over the
+    muscles: where a muscle's chord cuts across the inside of a bend (behind the knee, in the
+    hip crease, under the arm) the rest-time planes of `muscle_surface` belong to skin that has
+    slid away, and these do not. Each thread reads and writes its own point and vertex only.
+    """
+    i = wp.tid()
+    x = points[i]
+    v = nearest[i]
+    best = wp.length_sq(x - skin[v])
+    q = i * n_planes
+    while q < (i + 1) * n_planes:
+        u = point_vertices[q]
+        if u >= 0:
+            d = wp.length_sq(x - skin[u])
+            if d < best:
+                best = d
+                v = u
+        q += 1
+    step = int(0)
+    while step < steps:
+        moved = v
+        k = neighbour_offsets[v]
+        while k < neighbour_offsets[v + 1]:
+            u = neighbours[k]
+            d = wp.length_sq(x - skin[u])
+            if d < best:
+                best = d
+                moved = u
+            k += 1
+        if moved == v:
+            step = steps
+        else:
+            v = moved
+            step += 1
+    c = clearance[i]
+    reach = wp.sqrt(best)
+    if reach > rest_distance[i] + slack:
+        hit = wp.mesh_query_point(skin_mesh, x, reach + slack)
+        if hit.result:
+            f = hit.face
+            closest = wp.mesh_eval_position(skin_mesh, f, hit.u, hit.v)
+            for corner in range(3):
+                u = skin_faces[3 * f + corner]
+                d = wp.length_sq(x - skin[u])
+                if corner == 0 or d < best:
+                    best = d
+                    v = u
+            if hit.sign > 0.0:
+                a = skin[skin_faces[3 * f]]
+                normal = wp.cross(skin[skin_faces[3 * f + 1]] - a, skin[skin_faces[3 * f + 2]] - a)
+                if wp.length(normal) > 0.0:
+                    x = closest - c * wp.normalize(normal)
+    nearest[i] = v
+    normal = skin_normals[v]
+    e = wp.dot(x - skin[v], normal) + c
+    if e > 0.0:
+        x = x - e * normal
+    k = neighbour_offsets[v]
+    while k < neighbour_offsets[v + 1]:
+        u = neighbours[k]
+        normal = skin_normals[u]
+        e = wp.dot(x - skin[u], normal) + c
+        if e > 0.0:
+            x = x - e * normal
+        k += 1
+    k = vertex_face_offsets[v]
+    while k < vertex_face_offsets[v + 1]:
+        f = vertex_faces[k]
+        a = skin[skin_faces[3 * f]]
+        normal = wp.cross(skin[skin_faces[3 * f + 1]] - a, skin[skin_faces[3 * f + 2]] - a)
+        length = wp.length(normal)
+        if length > 0.0:
+            normal = normal / length
+            e = wp.dot(x - a, normal) + c
+            if e > 0.0:
+                x = x - e * normal
+        k += 1
+    points[i] = x

@@ -115,7 +115,8 @@ def test_walk_layers_ours_against_lbs(john_walk_run):
     ours, lbs = john_walk_run
     assert ours["layer_frames"] == lbs["layer_frames"] > 0
     assert ours["muscle_outside_share_max"] < 0.25 * lbs["muscle_outside_share_max"]
-    assert ours["muscle_outside_share_max"] < 0.005
+    assert ours["muscle_outside_share_max"] <= 0.001
+    assert ours["muscle_outside_max_m"] <= 0.010
     assert isinstance(ours["bone_outside_worst"], str)
 
 
