@@ -465,11 +465,11 @@ def fitted_scene(
     skin_points: np.ndarray | None = None,
 ) -> list[SceneMesh]:
     """Skin (translucent at `skin_opacity`; 0 leaves it out, 1 makes it opaque), muscles
-    coloured by group and bones of a `FittedModel`. Muscle meshes: `fitting.criteria.
+    coloured by group and bones of a `FittedModel`. Muscle meshes: `scenes.muscle_mesh.
     muscle_meshes` with the first / last site of each muscle as origin / insertion.
     `skin_points` (V, 3): draw the skin there instead of at rest."""
     from exports.usd_static import BONE_COLOR, SKIN_COLOR, muscle_group_color
-    from fitting.criteria import muscle_meshes
+    from scenes.muscle_mesh import muscle_meshes
 
     if not 0.0 <= skin_opacity <= 1.0:
         raise InputError(f"skin_opacity: expected a number in [0, 1], got {skin_opacity!r}")

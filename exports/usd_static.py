@@ -6,14 +6,14 @@ body frames of its segments, the bone meshes in segment-local coordinates, and t
 topology.
 
 Segment frames (the same as `sim.articulated`): segment j's origin is joint j's head and its rest
-orientation is `sim.articulated.segment_rest_rotations` (local z along the bone). A per-frame
+orientation is `scenes.skeleton.segment_rest_rotations` (local z along the bone). A per-frame
 segment transform maps segment-local points to the world; bone vertices are stored as
 `R_rest^T (x_world_rest - head)`, so the rest transform puts them back where the fit left them.
 
 Muscle meshes: muscle m is `S * n_around + 2` points, `[origin, ring 0 .. ring S-1, insertion]`,
-ring k point j = `c_k + cos(2 pi j / n) A0_k + sin(2 pi j / n) A1_k` (the layout of
-`fitting.criteria.muscle_meshes`), with the closed, outward-wound faces of
-`fitting.resample.muscle_mesh`. Origin and insertion are the muscle's first and last fitted sites.
+ring k point j = `c_k + cos(2 pi j / n) A0_k + sin(2 pi j / n) A1_k` with the closed,
+outward-wound faces of `scenes.muscle_mesh`. Origin and insertion are the muscle's first and
+last fitted sites.
 
 Colour palette (`displayColor`, linear RGB), fixed by muscle-group name `<side>_<region>`
 (`scenes.generic_model`): the region picks the hue below; `left_*` is that colour mixed 20 %
@@ -109,10 +109,9 @@ def muscle_points_from_slices(
 
 def muscle_faces(n_slices: int, n_around: int) -> np.ndarray:
     """(2 S n_around, 3) int32 faces of one muscle mesh (indices into its own points)."""
-    from fitting.resample import muscle_mesh, slices_from_pcsa
+    from scenes.muscle_mesh import loft_faces
 
-    template = slices_from_pcsa(np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 1.0]]), 1.0, n_slices)
-    return muscle_mesh(template, n_around)[1].astype(np.int32)
+    return loft_faces(n_slices, n_around)[0]
 
 
 class VertexNormals:
@@ -220,9 +219,9 @@ class StageStatic:
         n_around: int = DEFAULT_N_AROUND,
     ) -> StageStatic:
         """From a `FittedModel`. `rest_rotations` (J, 3, 3): the segments' rest body frames
-        (default `sim.articulated.segment_rest_rotations(model.skeleton)`, what the MuJoCo body
+        (default `scenes.skeleton.segment_rest_rotations(model.skeleton)`, what the MuJoCo body
         uses); `n_around`: points per muscle ring in the stage."""
-        from sim.articulated import segment_rest_rotations
+        from scenes.skeleton import segment_rest_rotations
 
         if not (isinstance(n_around, int) and n_around >= 3):
             raise ValueError(f"n_around: expected an integer >= 3, got {n_around!r}")

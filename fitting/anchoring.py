@@ -52,6 +52,7 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 
 from scenes.errors import InputError
+from scenes.muscle_mesh import loft_faces, slice_samples
 
 KIND_BONE = 0
 KIND_MUSCLE = 1
@@ -401,26 +402,6 @@ def skin_springs(vertices: np.ndarray, faces: np.ndarray):
 # --- component surfaces -------------------------------------------------------------------------
 
 
-def _ring_template(n_slices: int, n_around: int) -> tuple[np.ndarray, np.ndarray]:
-    """Faces of one muscle surface (vertices: origin, S rings of n, insertion) and each face's
-    part (0 .. S)."""
-    s, n = n_slices, n_around
-    j = np.arange(n)
-    jn = (j + 1) % n
-    last = 1 + s * n
-    start = np.column_stack([np.zeros(n, int), 1 + jn, 1 + j])
-    end = np.column_stack([np.full(n, last), 1 + (s - 1) * n + j, 1 + (s - 1) * n + jn])
-    k = np.arange(s - 1)[:, None]
-    a, b = 1 + k * n + j, 1 + k * n + jn
-    c, d = a + n, b + n
-    side = np.concatenate([np.stack([a, b, c], -1), np.stack([b, d, c], -1)], axis=1)
-    faces = np.concatenate([start, side.reshape(-1, 3), end])
-    parts = np.concatenate(
-        [np.zeros(n, int), np.repeat(np.arange(1, s), 2 * n), np.full(n, s)]
-    ).astype(np.int32)
-    return faces.astype(np.int32), parts
-
-
 def muscle_surfaces(
     slice_centres: np.ndarray,
     slice_axes: np.ndarray,
@@ -429,19 +410,15 @@ def muscle_surfaces(
     n_around: int,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Surfaces of M muscles: vertices (M, S n + 2, 3), faces (2 S n, 3) (local indices, the
-    same for every muscle) and each face's part (2 S n,) in 0..S."""
-    c = np.asarray(slice_centres, dtype=np.float64)
-    ax = np.asarray(slice_axes, dtype=np.float64)
-    m, s = c.shape[:2]
-    th = 2.0 * np.pi * np.arange(n_around) / n_around
-    rings = (
-        c[:, :, None]
-        + np.cos(th)[None, None, :, None] * ax[:, :, None, 0]
-        + np.sin(th)[None, None, :, None] * ax[:, :, None, 1]
-    ).reshape(m, s * n_around, 3)
+    same for every muscle) and each face's part (2 S n,) in 0..S. The faces are those of
+    `scenes.muscle_mesh.loft_faces` grouped part by part (a stable sort), so each part's faces
+    are contiguous in the query meshes."""
+    m, s = np.shape(slice_centres)[:2]
+    rings = slice_samples(slice_centres, slice_axes, n_around).reshape(m, s * n_around, 3)
     verts = np.concatenate([origins[:, None], rings, insertions[:, None]], axis=1)
-    faces, parts = _ring_template(s, n_around)
-    return verts, faces, parts
+    faces, parts = loft_faces(s, n_around)
+    order = np.argsort(parts, kind="stable")
+    return verts, faces[order], parts[order]
 
 
 def path_joints(parents: np.ndarray, a: int, b: int) -> list[int]:
@@ -567,7 +544,7 @@ def compute_anchors(model, params: AnchorParams | None = None, device: str = "cp
     """
     import warp as wp
 
-    from sim.deform_kernels import closest_on_mesh, nearest_meshes
+    from fitting.anchoring_kernels import closest_on_mesh, nearest_meshes
 
     p = (params or AnchorParams()).validate()
     t_start = time.perf_counter()

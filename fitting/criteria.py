@@ -39,6 +39,7 @@ import numpy as np
 import warp as wp
 
 from scenes.errors import InputError
+from scenes.muscle_mesh import muscle_meshes, slice_samples
 
 CRITERIA_FORMAT = "anatomorph-fit-criteria"
 CRITERIA_VERSION = 1
@@ -185,57 +186,6 @@ def union_signed_distance_kernel(
 
 
 # --- geometry helpers -----------------------------------------------------------------------
-
-
-def slice_samples(slice_centres: np.ndarray, slice_axes: np.ndarray, n_samples: int) -> np.ndarray:
-    """Rim points of every slice ellipse: (M, S, n, 3), metres.
-
-    sample[m, s, k] = c + cos(theta_k) A0 + sin(theta_k) A1, theta_k = 2 pi k / n, with
-    c = slice_centres[m, s] (M, S, 3) and (A0, A1) = slice_axes[m, s] (M, S, 2, 3) the ellipse
-    axis vectors (their lengths are the semi-axes).
-    """
-    theta = 2.0 * np.pi * np.arange(n_samples) / n_samples
-    c = np.asarray(slice_centres, dtype=np.float64)[:, :, None, :]
-    ax = np.asarray(slice_axes, dtype=np.float64)
-    return (
-        c
-        + np.cos(theta)[None, None, :, None] * ax[:, :, None, 0, :]
-        + np.sin(theta)[None, None, :, None] * ax[:, :, None, 1, :]
-    )
-
-
-def muscle_meshes(
-    slice_centres: np.ndarray,
-    slice_axes: np.ndarray,
-    n_around: int = 20,
-    origins: np.ndarray | None = None,
-    insertions: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Closed meshes of all M muscles at once, the same as `fitting.resample.muscle_mesh` each.
-
-    Each muscle's block of vertices is [origin, ring 0 .. ring S-1 (n_around each, the
-    `slice_samples`), insertion] and its faces are muscle_mesh's (outward, watertight), offset
-    into the block. Without `origins` / `insertions` (M, 3) the ends are the first and last slice
-    centres (flat caps), which gives each muscle's belly only, without its tapering ends.
-
-    Returns:
-        vertices (M (S n + 2), 3) metres, faces (M 2 S n, 3) int32 indices into `vertices`,
-        vertex offsets (M + 1,) int64 (muscle m owns vertices offsets[m]:offsets[m+1]).
-    """
-    from fitting.resample import muscle_mesh, slices_from_pcsa
-
-    centres = np.asarray(slice_centres, dtype=np.float64)
-    m_count, s_count = centres.shape[:2]
-    template = slices_from_pcsa(np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 1.0]]), 1.0, s_count)
-    _, faces0 = muscle_mesh(template, n_around)
-    first = centres[:, 0] if origins is None else np.asarray(origins, dtype=np.float64)
-    last = centres[:, -1] if insertions is None else np.asarray(insertions, dtype=np.float64)
-    rings = slice_samples(centres, slice_axes, n_around).reshape(m_count, s_count * n_around, 3)
-    verts = np.concatenate([first[:, None], rings, last[:, None]], axis=1)
-    per = verts.shape[1]
-    faces = faces0[None, :, :] + (per * np.arange(m_count))[:, None, None]
-    offsets = per * np.arange(m_count + 1, dtype=np.int64)
-    return verts.reshape(-1, 3), faces.reshape(-1, 3).astype(np.int32), offsets
 
 
 def muscle_capsules(

@@ -75,6 +75,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from scenes.errors import InputError
+from scenes.muscle_mesh import ring_angles, slice_samples
 
 LIMIT_SKIN = 0
 LIMIT_BONE = 1
@@ -151,21 +152,6 @@ class MorphResult:
     def samples(self, n_rays: int = N_RAYS) -> np.ndarray:
         """(M, S, n_rays, 3) sample points of the morphed slices, metres."""
         return slice_samples(self.centres, self.axes, n_rays)
-
-
-def sample_angles(n_rays: int) -> tuple[np.ndarray, np.ndarray]:
-    """cos θ_j, sin θ_j for θ_j = 2πj/n_rays, j = 0..n_rays-1: two (n_rays,) arrays."""
-    theta = 2.0 * np.pi * np.arange(n_rays) / n_rays
-    return np.cos(theta), np.sin(theta)
-
-
-def slice_samples(centres: np.ndarray, axes: np.ndarray, n_rays: int = N_RAYS) -> np.ndarray:
-    """Sample points c + cos θ_j A0 + sin θ_j A1 of ellipses: centres (..., 3), axes (..., 2, 3)
-    -> (..., n_rays, 3), in the input's unit."""
-    cos, sin = sample_angles(n_rays)
-    c = np.asarray(centres, dtype=np.float64)
-    a = np.asarray(axes, dtype=np.float64)
-    return c[..., None, :] + cos[:, None] * a[..., None, 0, :] + sin[:, None] * a[..., None, 1, :]
 
 
 # --- input checks -----------------------------------------------------------------------------
@@ -730,7 +716,7 @@ def morph_slices(
     c0 = c_in.reshape(-1, 3)
     a0 = ax[:, :, 0].reshape(-1, 3)
     a1 = ax[:, :, 1].reshape(-1, 3)
-    cos, sin = sample_angles(n_rays)
+    cos, sin = ring_angles(n_rays)
     d = cos[None, :, None] * a0[:, None, :] + sin[None, :, None] * a1[:, None, :]  # (N, n, 3)
     lengths = np.linalg.norm(d, axis=2)
     u = d / np.where(lengths > 0.0, lengths, 1.0)[..., None]

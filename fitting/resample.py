@@ -28,6 +28,7 @@ import numpy as np
 from fitting.bezier import arclength_params, bezier_eval, fit_bezier, slice_frames
 from fitting.ellipse import EllipseFitError, fit_ellipse_2d
 from scenes.errors import InputError
+from scenes.muscle_mesh import loft_faces, slice_samples
 
 
 @dataclass(frozen=True, eq=False)
@@ -257,32 +258,9 @@ def muscle_mesh(resampled: ResampledMuscle, n_around: int = 20) -> tuple[np.ndar
         wound counter-clockwise seen from outside (outward normals, positive volume) and
         watertight, for any slice shapes.
     """
-    if n_around < 3:
-        raise InputError(f"n_around: expected at least 3 points per ring, got {n_around}")
-    s, n = resampled.n_slices, n_around
-    th = 2.0 * np.pi * np.arange(n) / n
-    ax = resampled.axes
-    rings = (
-        resampled.centres[:, None, :]
-        + np.cos(th)[None, :, None] * ax[:, None, 0, :]
-        + np.sin(th)[None, :, None] * ax[:, None, 1, :]
-    )
+    faces, _ = loft_faces(resampled.n_slices, n_around)
+    rings = slice_samples(resampled.centres, resampled.axes, n_around)
     verts = np.concatenate(
         [resampled.origin[None], rings.reshape(-1, 3), resampled.insertion[None]]
     )
-    j = np.arange(n)
-    jn = (j + 1) % n
-    last = 1 + s * n
-    # Rings run counter-clockwise about the tangent, so (a, next a, a of the next ring) faces out.
-    start_fan = np.column_stack([np.zeros(n, int), 1 + jn, 1 + j])
-    end_fan = np.column_stack([np.full(n, last), 1 + (s - 1) * n + j, 1 + (s - 1) * n + jn])
-    k = np.arange(s - 1)[:, None]
-    a = 1 + k * n + j
-    b = 1 + k * n + jn
-    c = a + n
-    d = b + n
-    side = np.concatenate(
-        [np.stack([a, b, c], axis=-1).reshape(-1, 3), np.stack([b, d, c], axis=-1).reshape(-1, 3)]
-    )
-    faces = np.concatenate([start_fan, side, end_fan]).astype(np.int32)
     return verts, faces

@@ -51,6 +51,8 @@ JOINT_INDEX: dict[str, int] = {name: i for i, name in enumerate(JOINT_NAMES)}
 JOINT_PARENTS: np.ndarray = np.array(
     [JOINT_INDEX[p] if p else -1 for _, p in JOINT_TABLE], dtype=np.int32
 )
+#: Segments shorter than this have no direction of their own, metres.
+MIN_BONE_LENGTH = 1e-3
 
 
 @dataclass(frozen=True)
@@ -92,3 +94,27 @@ class Skeleton:
     def bone_vectors(self) -> np.ndarray:
         """(J, 3) tail - head, metres."""
         return self.tails - self.heads
+
+
+def segment_rest_rotations(skeleton: Skeleton) -> np.ndarray:
+    """(J, 3, 3) rest orientations of the segments' body frames, columns (x, y, z).
+
+    Local z runs along the bone (tail - head); x is the subject's forward direction (-Y) with
+    its component along the bone removed, or the subject's left (+X) for a bone that points
+    forward or backward (|z . Y| > 0.9); y = z x x. A segment shorter than `MIN_BONE_LENGTH`
+    has no direction and takes its parent's orientation (the root: the world axes). The MuJoCo
+    body and the USD stage both use these frames."""
+    vec = skeleton.bone_vectors
+    length = np.linalg.norm(vec, axis=1)
+    out = np.empty((len(skeleton.names), 3, 3))
+    forward, left = np.array([0.0, -1.0, 0.0]), np.array([1.0, 0.0, 0.0])
+    for j, p in enumerate(skeleton.parents):
+        if length[j] < MIN_BONE_LENGTH:
+            out[j] = np.eye(3) if p < 0 else out[p]
+            continue
+        z = vec[j] / length[j]
+        ref = left if abs(z[1]) > 0.9 else forward
+        x = ref - np.dot(ref, z) * z
+        x /= np.linalg.norm(x)
+        out[j] = np.column_stack([x, np.cross(z, x), z])
+    return out

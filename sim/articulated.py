@@ -6,7 +6,8 @@ One body per skeleton segment; segment i moves with joint i. Conventions:
   has the local **z axis along the bone** (tail - head); local x is the subject's forward
   direction (-Y) with its component along the bone removed, or the subject's left (+X) for bones
   that point forward or backward (|z . Y| > 0.9); y = z x x. A segment shorter than 1 mm
-  (no direction) takes its parent's rest orientation (the root: the world axes).
+  (no direction) takes its parent's rest orientation (the root: the world axes); the frames
+  are `scenes.skeleton.segment_rest_rotations`, shared with the USD stage.
 - **Joints.** A free joint at the root, ball joints elsewhere; qpos = 0 rotation is the rest pose.
   Ball-joint limits (a cone: the rotation angle away from rest) come from the generic model's
   joint ranges where they map (`GENERIC_LIMIT_JOINTS`): the largest magnitude among the mapped
@@ -55,7 +56,7 @@ from scenes.atomic import write_text_atomic
 from scenes.body import mesh_volume
 from scenes.errors import SkinError
 from scenes.frames import quat_xyzw_to_wxyz
-from scenes.skeleton import Skeleton
+from scenes.skeleton import Skeleton, segment_rest_rotations
 
 if TYPE_CHECKING:
     import mujoco
@@ -72,8 +73,6 @@ MIN_GEOM_VERTICES = 8
 MIN_CAPSULE_RADIUS = 0.005
 #: Capsules closer than this in the rest pose never collide, metres.
 REST_CONTACT_MARGIN = 0.01
-#: Segments shorter than this have no direction of their own, metres.
-MIN_BONE_LENGTH = 1e-3
 #: Nearest skin vertices whose LBS weights share out one interior voxel.
 VOXEL_NEIGHBOURS = 4
 
@@ -197,24 +196,6 @@ def matrices_to_quats_wxyz(rotations: np.ndarray) -> np.ndarray:
     flat = rotations.reshape(-1, 3, 3)
     q = Rotation.from_matrix(flat).as_quat(canonical=True)  # x, y, z, w
     return quat_xyzw_to_wxyz(q).reshape(*rotations.shape[:-2], 4)
-
-
-def segment_rest_rotations(skeleton: Skeleton) -> np.ndarray:
-    """(J, 3, 3) rest body-frame orientations: z along the bone (module docstring)."""
-    vec = skeleton.bone_vectors
-    length = np.linalg.norm(vec, axis=1)
-    out = np.empty((len(skeleton.names), 3, 3))
-    forward, left = np.array([0.0, -1.0, 0.0]), np.array([1.0, 0.0, 0.0])
-    for j, p in enumerate(skeleton.parents):
-        if length[j] < MIN_BONE_LENGTH:
-            out[j] = np.eye(3) if p < 0 else out[p]
-            continue
-        z = vec[j] / length[j]
-        ref = left if abs(z[1]) > 0.9 else forward
-        x = ref - np.dot(ref, z) * z
-        x /= np.linalg.norm(x)
-        out[j] = np.column_stack([x, np.cross(z, x), z])
-    return out
 
 
 # -- skin volume and its split -------------------------------------------------------------------

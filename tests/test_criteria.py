@@ -23,13 +23,12 @@ from fitting.criteria import (
     mesh_volumes,
     mirror_x,
     muscle_capsules,
-    muscle_meshes,
     pair_left_right,
-    slice_samples,
 )
 from fitting.resample import muscle_mesh, slices_from_pcsa
 from scenes.errors import InputError
 from scenes.inside import points_inside, signed_distance
+from scenes.muscle_mesh import muscle_meshes, slice_samples
 
 R_SKIN = 0.10
 

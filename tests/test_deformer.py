@@ -23,10 +23,10 @@ import pytest
 import warp as wp
 
 from fitting.anchoring import compute_anchors, evaluate_anchors
-from fitting.criteria import muscle_meshes
 from fitting.fit import fit_body
 from scenes.body import builtin_body
 from scenes.errors import InputError
+from scenes.muscle_mesh import muscle_meshes
 from sim.bench_frame import bench_frame, lbs_skin
 from sim.deform_kernels import winding_above
 from sim.deformer import Deformer, SimParams, axis_angle_matrix, forward_kinematics

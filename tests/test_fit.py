@@ -5,11 +5,11 @@ import pytest
 
 from fitting.fit import FitParams, fit_body
 from fitting.fitted_model import FORMAT_VERSION, load_fitted_model
-from fitting.morph import slice_samples
 from fitting.npz_io import ContainerError, save_container
 from scenes.body import builtin_body
 from scenes.generic_model import load_generic_model
 from scenes.inside import points_inside
+from scenes.muscle_mesh import slice_samples
 
 PINNED = [
     ("LeftUpLeg", "LHipJoint"),

@@ -25,10 +25,9 @@ from fitting.morph import (
     MAX_DILATION,
     RELOCATE_SLACK_M,
     morph_slices,
-    sample_angles,
-    slice_samples,
 )
 from scenes.errors import InputError
+from scenes.muscle_mesh import ring_angles, slice_samples
 
 N_RAYS = 20
 
@@ -76,7 +75,7 @@ def circle_roots(c, d, centre, radius):
 
 def exact_scale(c, a0, a1, r_pcsa, margin=FAT_MARGIN_M):
     """Closed-form k and limit of one slice in the plane z = const (2D vectors)."""
-    cos, sin = sample_angles(N_RAYS)
+    cos, sin = ring_angles(N_RAYS)
     d = cos[:, None] * a0 + sin[:, None] * a1
     k_skin = circle_roots(c, d, np.zeros(2), SKIN_R - margin)[:, 1].min()
     t = circle_roots(c, d, ROD_XY, ROD_R)[:, 0]
@@ -147,7 +146,7 @@ def test_analytic_cylinder(analytic, method):
         assert res.relocated[0, s] == (s in moved)
         k, limit = exact_scale(centre, np.asarray(a0), np.asarray(a1), r_pcsa)
         reach = np.linalg.norm(
-            np.outer(sample_angles(N_RAYS)[0], a0) + np.outer(sample_angles(N_RAYS)[1], a1),
+            np.outer(ring_angles(N_RAYS)[0], a0) + np.outer(ring_angles(N_RAYS)[1], a1),
             axis=1,
         ).max()
         assert abs(res.scale[0, s] - k) * reach <= tol, (s, res.scale[0, s], k)

@@ -255,8 +255,8 @@ def test_muscles_per_group_with_subsets_and_colours(stage, model, static, frames
 
 
 def test_muscle_layout_is_the_fits_muscle_mesh(model, static):
-    """The stage's rest muscle meshes are `fitting.criteria.muscle_meshes` (float64) to float32."""
-    from fitting.criteria import muscle_meshes
+    """The stage's rest muscle meshes: `scenes.muscle_mesh.muscle_meshes` (float64) to float32."""
+    from scenes.muscle_mesh import muscle_meshes
 
     off = model.site_offsets
     verts, faces, _ = muscle_meshes(

@@ -1,0 +1,97 @@
+"""Muscle surfaces from slice ellipses: the ring points and the closed loft that joins them.
+
+A muscle of S slices (ellipse centre c_k, axis vectors A0_k, A1_k whose lengths are the
+semi-axes) is drawn as `[origin, ring 0 .. ring S-1, insertion]`, ring k point j =
+c_k + cos(theta_j) A0_k + sin(theta_j) A1_k with theta_j = 2 pi j / n. Its faces are triangle
+fans to the origin and the insertion plus two triangles per ring segment, wound
+counter-clockwise seen from outside (outward normals, positive volume), watertight for any
+slice shapes. The fit, the per-frame deformation and the writers all use these, so a muscle
+looks the same everywhere. Metres in, metres out.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from scenes.errors import InputError
+
+
+def ring_angles(n_around: int) -> tuple[np.ndarray, np.ndarray]:
+    """cos theta_j, sin theta_j for theta_j = 2 pi j / n_around, j = 0 .. n_around - 1: two
+    (n_around,) float64 arrays."""
+    theta = 2.0 * np.pi * np.arange(n_around) / n_around
+    return np.cos(theta), np.sin(theta)
+
+
+def slice_samples(centres: np.ndarray, axes: np.ndarray, n_around: int) -> np.ndarray:
+    """Rim points c + cos theta_j A0 + sin theta_j A1 of ellipses: centres (..., 3), axes
+    (..., 2, 3) -> (..., n_around, 3) float64, in the input's unit."""
+    cos, sin = ring_angles(n_around)
+    c = np.asarray(centres, dtype=np.float64)
+    a = np.asarray(axes, dtype=np.float64)
+    return c[..., None, :] + cos[:, None] * a[..., None, 0, :] + sin[:, None] * a[..., None, 1, :]
+
+
+def loft_faces(n_slices: int, n_around: int) -> tuple[np.ndarray, np.ndarray]:
+    """Faces of one muscle surface and the part each face belongs to.
+
+    Returns:
+        faces (2 S n, 3) int32, indices into the muscle's own `[origin, rings, insertion]`
+        points: the origin fan, then for every band between ring k and ring k + 1 the
+        triangles (a, next a, a of the next ring), then those (next a, next of the next ring,
+        a of the next ring), then the insertion fan. parts (2 S n,) int32 in 0 .. S: the fan
+        at the origin is part 0, the band after ring k is part k + 1, the insertion fan part S.
+    """
+    if n_around < 3:
+        raise InputError(f"n_around: expected at least 3 points per ring, got {n_around}")
+    if n_slices < 1:
+        raise InputError(f"n_slices: expected at least 1 slice, got {n_slices}")
+    s, n = n_slices, n_around
+    j = np.arange(n)
+    jn = (j + 1) % n
+    last = 1 + s * n
+    # Rings run counter-clockwise about the tangent, so (a, next a, a of the next ring) faces out.
+    start_fan = np.column_stack([np.zeros(n, int), 1 + jn, 1 + j])
+    end_fan = np.column_stack([np.full(n, last), 1 + (s - 1) * n + j, 1 + (s - 1) * n + jn])
+    k = np.arange(s - 1)[:, None]
+    a = 1 + k * n + j
+    b = 1 + k * n + jn
+    c = a + n
+    d = b + n
+    side = np.concatenate(
+        [np.stack([a, b, c], axis=-1).reshape(-1, 3), np.stack([b, d, c], axis=-1).reshape(-1, 3)]
+    )
+    faces = np.concatenate([start_fan, side, end_fan]).astype(np.int32)
+    band = np.repeat(np.arange(1, s), n)
+    parts = np.concatenate([np.zeros(n, int), band, band, np.full(n, s)]).astype(np.int32)
+    return faces, parts
+
+
+def muscle_meshes(
+    slice_centres: np.ndarray,
+    slice_axes: np.ndarray,
+    n_around: int = 20,
+    origins: np.ndarray | None = None,
+    insertions: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Closed meshes of all M muscles at once (module docstring).
+
+    slice_centres (M, S, 3) and slice_axes (M, S, 2, 3), metres. Without `origins` /
+    `insertions` (M, 3) the ends are the first and last slice centres (flat caps), which gives
+    each muscle's belly only, without its tapering ends.
+
+    Returns:
+        vertices (M (S n + 2), 3) float64 metres, faces (M 2 S n, 3) int32 indices into
+        `vertices`, vertex offsets (M + 1,) int64 (muscle m owns vertices offsets[m]:offsets[m+1]).
+    """
+    centres = np.asarray(slice_centres, dtype=np.float64)
+    m_count, s_count = centres.shape[:2]
+    faces0, _ = loft_faces(s_count, n_around)
+    first = centres[:, 0] if origins is None else np.asarray(origins, dtype=np.float64)
+    last = centres[:, -1] if insertions is None else np.asarray(insertions, dtype=np.float64)
+    rings = slice_samples(centres, slice_axes, n_around).reshape(m_count, s_count * n_around, 3)
+    verts = np.concatenate([first[:, None], rings, last[:, None]], axis=1)
+    per = verts.shape[1]
+    faces = faces0[None, :, :] + (per * np.arange(m_count))[:, None, None]
+    offsets = per * np.arange(m_count + 1, dtype=np.int64)
+    return verts.reshape(-1, 3), faces.reshape(-1, 3).astype(np.int32), offsets
