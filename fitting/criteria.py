@@ -39,6 +39,7 @@ import numpy as np
 import warp as wp
 
 from scenes.errors import InputError
+from scenes.mesh_volume import part_volumes
 from scenes.muscle_mesh import muscle_meshes, slice_samples
 
 CRITERIA_FORMAT = "anatomorph-fit-criteria"
@@ -217,22 +218,6 @@ def muscle_capsules(
     r = np.maximum(radius[:, :-1], radius[:, 1:]) + margin
     start = ((s_count + 1) * np.arange(m_count + 1)).astype(np.int32)
     return start, chain[:, :-1].reshape(-1, 3), chain[:, 1:].reshape(-1, 3), r.ravel()
-
-
-def mesh_volumes(vertices: np.ndarray, faces: np.ndarray, offsets: np.ndarray) -> np.ndarray:
-    """(B,) enclosed volume of each part, m^3: V = sum over its faces of a . (b x c) / 6 about
-    the part's vertex centroid (the divergence theorem; exact for closed meshes, an estimate
-    for open ones that does not depend on where the part sits). Part of a face = part of its
-    first vertex; `offsets` (B+1,) are the parts' vertex ranges."""
-    offsets = np.asarray(offsets, dtype=np.int64)
-    counts = np.diff(offsets)
-    part_of_vertex = np.repeat(np.arange(len(counts)), counts)
-    sums = np.add.reduceat(vertices, offsets[:-1], axis=0) if len(vertices) else vertices
-    centroid = sums / np.maximum(counts, 1)[:, None]
-    local = vertices - centroid[part_of_vertex]
-    a, b, c = (local[faces[:, k]] for k in range(3))
-    tet = np.einsum("ij,ij->i", a, np.cross(b, c)) / 6.0
-    return np.bincount(part_of_vertex[faces[:, 0]], weights=tet, minlength=len(counts))
 
 
 _SIDE_PATTERNS = (
@@ -608,16 +593,16 @@ def volume_criterion(
 ) -> dict[str, Any]:
     """Bone and muscle volume as fractions of the skin volume.
 
-    skin_m3 = enclosed skin volume; bone_m3 = sum over bones of `mesh_volumes` (estimates for
+    skin_m3 = enclosed skin volume; bone_m3 = sum over bones of `part_volumes` (estimates for
     open bone meshes); muscle_m3 = sum over muscles of their closed `muscle_meshes` volumes
     (overlapping muscles count twice: this is the volume of muscle tissue the fit claims, not
     of their union). Fractions = part / skin_m3 (dimensionless, both expected well below 1).
     """
-    skin_m3 = float(mesh_volumes(skin_v, skin_f, np.array([0, len(skin_v)]))[0])
+    skin_m3 = float(part_volumes(skin_v, skin_f, np.array([0, len(skin_v)]))[0])
     if not skin_m3 > 0.0:
         raise InputError(f"skin: enclosed volume {skin_m3:.3g} m^3 is not positive")
-    bone_m3 = float(mesh_volumes(bone_v, bone_f, bone_offsets).sum())
-    muscle_m3 = float(mesh_volumes(muscle_v, muscle_f, muscle_offsets).sum())
+    bone_m3 = float(part_volumes(bone_v, bone_f, bone_offsets).sum())
+    muscle_m3 = float(part_volumes(muscle_v, muscle_f, muscle_offsets).sum())
     return {
         "skin_m3": skin_m3,
         "bone_m3": bone_m3,

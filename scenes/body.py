@@ -65,6 +65,7 @@ import numpy as np
 from scenes.atomic import write_text_atomic
 from scenes.errors import InputError, SkinError
 from scenes.frames import MAKEHUMAN_UNIT_M, yup_points_to_canonical
+from scenes.mesh_volume import mesh_volume
 from scenes.skeleton import JOINT_INDEX, JOINT_NAMES, JOINT_PARENTS, JOINT_TABLE, Skeleton
 
 SKELETON_FORMAT = "anatomorph-skeleton"
@@ -191,12 +192,6 @@ class Body:
         import trimesh
 
         return trimesh.Trimesh(self.vertices.copy(), self.faces.copy(), process=False)
-
-
-def mesh_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
-    """Signed volume of a closed triangle mesh (sum of signed tetrahedra), unit^3."""
-    a, b, c = (vertices[faces[:, i]] for i in range(3))
-    return float(np.einsum("ij,ij->", a, np.cross(b, c)) / 6.0)
 
 
 def _readonly(*arrays: np.ndarray) -> None:

@@ -38,6 +38,7 @@ from scenes.generic_skeleton_map import (
     SEGMENT_ROOT_BODIES,
     split_side,
 )
+from scenes.mesh_volume import mesh_volume
 from scenes.skeleton import JOINT_INDEX, JOINT_NAMES, JOINT_PARENTS, Skeleton
 
 #: Specific tension used for PCSA = F_max / sigma (Pa).
@@ -75,7 +76,7 @@ class BoneMesh:
         open shell) and 4 (humeri, skull, cervical spine) have a few flipped faces, so this is
         an estimate that does not depend on where the mesh sits; exact for closed meshes.
         """
-        return _mesh_volume(self.vertices - self.vertices.mean(axis=0), self.faces)
+        return mesh_volume(self.vertices - self.vertices.mean(axis=0), self.faces)
 
 
 @dataclass(frozen=True)
@@ -284,11 +285,6 @@ def _frozen(arr: np.ndarray, dtype=np.float64) -> np.ndarray:
     out = np.array(arr, dtype=dtype)
     out.setflags(write=False)
     return out
-
-
-def _mesh_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
-    a, b, c = (vertices[faces[:, k]] for k in range(3))
-    return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
 
 
 def _body_segments(model) -> dict[str, int]:

@@ -53,9 +53,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from scenes.atomic import write_text_atomic
-from scenes.body import mesh_volume
 from scenes.errors import SkinError
 from scenes.frames import quat_xyzw_to_wxyz
+from scenes.mesh_volume import mesh_volume
 from scenes.skeleton import Skeleton, segment_rest_rotations
 
 if TYPE_CHECKING:

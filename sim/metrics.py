@@ -20,6 +20,8 @@ import math
 
 import numpy as np
 
+from scenes import mesh_volume
+
 #: Frames per block of the clip-wide metrics (bounds their temporaries, not their results).
 FRAME_BLOCK = 16
 #: Radius of the joint regions (knees, elbows), metres.
@@ -76,16 +78,15 @@ def _faces(faces: np.ndarray, n_vertices: int) -> np.ndarray:
 
 
 def mesh_volumes(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Enclosed volume per frame (F,) in m^3 by the divergence theorem:
-    V = (1/6) sum_t a_t . (b_t x c_t) over triangles (a, b, c); positive for outward winding.
-    For a self-intersecting mesh this is the integral of the winding number."""
+    """Enclosed volume per frame (F,) in m^3 (`scenes.mesh_volume`) of (V, 3) or (F, V, 3)
+    points, checked, in blocks of FRAME_BLOCK frames (float64) so a long clip needs no
+    float64 copy of itself."""
     pts = _frames(points, dtype=None)
     f = _faces(faces, pts.shape[1])
     out = np.empty(len(pts))
     for frames in _blocks(len(pts)):
         p = _block(pts, frames)
-        a, b, c = p[:, f[:, 0]], p[:, f[:, 1]], p[:, f[:, 2]]
-        out[frames] = np.einsum("ftk,ftk->f", a, np.cross(b, c)) / 6.0
+        out[frames] = mesh_volume.mesh_volumes(p, f)
     return out
 
 

@@ -20,7 +20,6 @@ from fitting.criteria import (
     CRITERIA_FORMAT,
     fit_criteria,
     format_criteria_table,
-    mesh_volumes,
     mirror_x,
     muscle_capsules,
     pair_left_right,
@@ -28,6 +27,7 @@ from fitting.criteria import (
 from fitting.resample import muscle_mesh, slices_from_pcsa
 from scenes.errors import InputError
 from scenes.inside import points_inside, signed_distance
+from scenes.mesh_volume import part_volumes
 from scenes.muscle_mesh import muscle_meshes, slice_samples
 
 R_SKIN = 0.10
@@ -472,7 +472,7 @@ def test_muscle_meshes_are_muscle_mesh_for_every_real_muscle(john_fit):
         np.testing.assert_array_equal(faces[m * per_face : (m + 1) * per_face] - offsets[m], f)
     rings = slice_samples(args["slice_centres"], args["slice_axes"], 20)
     np.testing.assert_allclose(verts[offsets[0] + 1 : offsets[1] - 1], rings[0].reshape(-1, 3))
-    vols = mesh_volumes(verts, faces, offsets)
+    vols = part_volumes(verts, faces, offsets)
     ref = [trimesh.Trimesh(*muscle_mesh(s, 20), process=False).volume for s in slices[:20]]
     np.testing.assert_allclose(vols[:20], ref, rtol=1e-9)
     assert np.all(vols > 0)

@@ -27,9 +27,10 @@ from fitting.fit import fit_body
 from scenes.body import builtin_body
 from scenes.errors import InputError
 from scenes.muscle_mesh import muscle_meshes
+from sim.baselines import axis_angle_matrix
 from sim.bench_frame import bench_frame, lbs_skin
 from sim.deform_kernels import winding_above
-from sim.deformer import Deformer, SimParams, axis_angle_matrix, forward_kinematics
+from sim.deformer import Deformer, SimParams, forward_kinematics
 
 WALK = Path(__file__).resolve().parent.parent / "scenes" / "mocap" / "cmu_07_01_walk.bvh"
 REST_TOL_M = 1e-5
