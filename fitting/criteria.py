@@ -31,248 +31,23 @@ same inputs give the same numbers.
 from __future__ import annotations
 
 import math
-import re
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import warp as wp
 
+from fitting.symmetry import mirror_x, pair_left_right
 from scenes.errors import InputError
 from scenes.mesh_volume import part_volumes
-from scenes.muscle_mesh import muscle_meshes, slice_samples
+from scenes.muscle_mesh import muscle_capsules, muscle_meshes, slice_samples
+
+if TYPE_CHECKING:
+    from fitting.criteria_scene import CriteriaScene
 
 CRITERIA_FORMAT = "anatomorph-fit-criteria"
 CRITERIA_VERSION = 1
 #: How many entries the "worst ..." lists keep.
 WORST_COUNT = 10
-#: Fast winding number accuracy (Warp's dipole approximation parameter; its default) and the
-#: winding number above which a point counts as inside a bone.
-WINDING_ACCURACY = 2.0
-WINDING_THRESHOLD = 0.5
-#: Ray directions of the skin inside test: generic (no axis or mesh-edge alignment), unnormalised.
-_SKIN_RAYS = np.array([[0.5773503, 0.5773503, 0.5773503], [-0.3, 0.81, -0.5], [0.7, -0.2, -0.68]])
-
-
-# --- Warp kernels ---------------------------------------------------------------------------
-
-
-@wp.kernel
-def first_hit_inside_kernel(
-    mesh: wp.uint64,
-    points: wp.array[wp.vec3],
-    directions: wp.array[wp.vec3],
-    max_t: float,
-    inside: wp.array[wp.int32],
-):
-    """inside[i] = 1 if most rays from points[i] along `directions` (R,) first hit a triangle
-    from its back (the point is inside a closed outward-wound mesh), else 0. A ray that hits
-    nothing within max_t votes outside; casting stops once a side has the majority."""
-    i = wp.tid()
-    p = points[i]
-    n = directions.shape[0]
-    votes_in = wp.int32(0)
-    votes_out = wp.int32(0)
-    for r in range(n):
-        if 2 * votes_in <= n and 2 * votes_out < n:  # still undecided
-            q = wp.mesh_query_ray(mesh, p, wp.normalize(directions[r]), max_t)
-            if q.result and q.sign < 0.0:
-                votes_in += 1
-            else:
-                votes_out += 1
-    inside[i] = wp.where(2 * votes_in > n, 1, 0)
-
-
-@wp.kernel
-def closest_distance_kernel(
-    mesh_ids: wp.array[wp.uint64],
-    points: wp.array[wp.vec3],
-    point_mesh: wp.array[wp.int32],
-    max_dist: float,
-    distance: wp.array[float],
-):
-    """distance[i] = unsigned distance from points[i] to mesh mesh_ids[point_mesh[i]]; NaN if
-    no triangle lies within max_dist."""
-    i = wp.tid()
-    p = points[i]
-    mesh = mesh_ids[point_mesh[i]]
-    q = wp.mesh_query_point_no_sign(mesh, p, max_dist)
-    if q.result:
-        distance[i] = wp.length(p - wp.mesh_eval_position(mesh, q.face, q.u, q.v))
-    else:
-        distance[i] = wp.nan
-
-
-@wp.func
-def segment_distance(p: wp.vec3, a: wp.vec3, b: wp.vec3):
-    """Distance from p to the segment [a, b]."""
-    ab = b - a
-    t = wp.clamp(wp.dot(p - a, ab) / wp.max(wp.dot(ab, ab), 1.0e-30), 0.0, 1.0)
-    return wp.length(p - (a + t * ab))
-
-
-@wp.kernel
-def union_signed_distance_kernel(
-    points: wp.array[wp.vec3],
-    max_dist: wp.array[float],
-    mesh_ids: wp.array[wp.uint64],
-    box_lo: wp.array[wp.vec3],
-    box_hi: wp.array[wp.vec3],
-    cap_start: wp.array[wp.int32],
-    cap_a: wp.array[wp.vec3],
-    cap_b: wp.array[wp.vec3],
-    cap_r: wp.array[float],
-    accuracy: float,
-    threshold: float,
-    outside_too: int,
-    distance: wp.array[float],
-    part: wp.array[wp.int32],
-):
-    """Signed distance to a union of parts (meshes mesh_ids (B,)): the minimum over parts of
-    each part's signed distance.
-
-    Inside some part (winding number > threshold): distance[i] = -(depth in the deepest
-    containing part), part[i] = that part. Else, if outside_too != 0: the least distance to a
-    part surface below max_dist[i] and that part; otherwise (or when no surface is nearer)
-    max_dist[i] and -1. Ties go to the lower index. The winding number is evaluated only where
-    a part can contain the point: inside its bounding box [box_lo, box_hi] and, if the part
-    has capsules (cap_start[b] < cap_start[b+1]), within cap_r of one of its segments
-    [cap_a, cap_b] (a necessary condition the caller guarantees).
-    """
-    i = wp.tid()
-    p = points[i]
-    best = max_dist[i]
-    best_part = wp.int32(-1)
-    depth = wp.float32(0.0)
-    inside_part = wp.int32(-1)
-    for b in range(mesh_ids.shape[0]):
-        lo = box_lo[b]
-        hi = box_hi[b]
-        gap = wp.length(wp.max(wp.max(lo - p, p - hi), wp.vec3(0.0)))
-        mesh = mesh_ids[b]
-        reasons = wp.int32(0)  # > 0: the part may contain p
-        if gap == 0.0:
-            if cap_start[b] == cap_start[b + 1]:
-                reasons += 1
-            for k in range(cap_start[b], cap_start[b + 1]):
-                if segment_distance(p, cap_a[k], cap_b[k]) <= cap_r[k]:
-                    reasons += 1
-        if reasons > 0:
-            # any point in the box has its closest surface point within the box diagonal
-            q = wp.mesh_query_point_sign_winding_number(
-                mesh, p, wp.length(hi - lo) + 1.0e-3, accuracy, threshold
-            )
-            if q.result:
-                d = wp.length(p - wp.mesh_eval_position(mesh, q.face, q.u, q.v))
-                if q.sign < 0.0:
-                    if d > depth or inside_part < 0:
-                        depth = d
-                        inside_part = b
-                elif outside_too != 0 and d < best:
-                    best = d
-                    best_part = b
-        elif outside_too != 0 and inside_part < 0 and gap < best:
-            q = wp.mesh_query_point_no_sign(mesh, p, best)
-            if q.result:
-                d = wp.length(p - wp.mesh_eval_position(mesh, q.face, q.u, q.v))
-                if d < best:
-                    best = d
-                    best_part = b
-    if inside_part >= 0:
-        distance[i] = -depth
-        part[i] = inside_part
-    else:
-        distance[i] = best
-        part[i] = best_part
-
-
-# --- geometry helpers -----------------------------------------------------------------------
-
-
-def muscle_capsules(
-    slice_centres: np.ndarray,
-    slice_axes: np.ndarray,
-    origins: np.ndarray | None = None,
-    insertions: np.ndarray | None = None,
-    margin: float = 1.0e-5,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Capsules that contain every muscle of `muscle_meshes` (for culling inside tests).
-
-    Muscle m's chain is [origin, c_0 .. c_{S-1}, insertion] with radii [0, R_0 .. R_{S-1}, 0],
-    R_s = sqrt(|A0|^2 + |A1|^2) >= |cos t A0 + sin t A1| for every t. The mesh between two
-    consecutive chain points lies in the convex hull of their rings, hence within
-    max(R_k, R_k+1) of the segment joining them; so does every point where the mesh's winding
-    number is non-zero (each band between two rings, closed by its planar ring caps, is a
-    closed surface in that hull). Radii get `margin` metres for float32 rounding.
-
-    Returns: start (M+1,) int32 (muscle m owns capsules start[m]:start[m+1]), a (C, 3), b (C, 3),
-    r (C,), C = M (S + 1).
-    """
-    centres = np.asarray(slice_centres, dtype=np.float64)
-    m_count, s_count = centres.shape[:2]
-    first = centres[:, 0] if origins is None else np.asarray(origins, dtype=np.float64)
-    last = centres[:, -1] if insertions is None else np.asarray(insertions, dtype=np.float64)
-    chain = np.concatenate([first[:, None], centres, last[:, None]], axis=1)
-    radius = np.sqrt(np.square(np.asarray(slice_axes, dtype=np.float64)).sum(axis=(2, 3)))
-    radius = np.pad(radius, ((0, 0), (1, 1)))
-    r = np.maximum(radius[:, :-1], radius[:, 1:]) + margin
-    start = ((s_count + 1) * np.arange(m_count + 1)).astype(np.int32)
-    return start, chain[:, :-1].reshape(-1, 3), chain[:, 1:].reshape(-1, 3), r.ravel()
-
-
-_SIDE_PATTERNS = (
-    (re.compile(r"^(?P<base>.+)_(?P<side>left|right)$"), {"left": "l", "right": "r"}),
-    (re.compile(r"^(?P<base>.+)_(?P<side>[lr])$"), {"l": "l", "r": "r"}),
-    (re.compile(r"^(?P<side>[lr])_(?P<base>.+)$"), {"l": "l", "r": "r"}),
-)
-
-
-def _side(name: str) -> tuple[str, str]:
-    """(side, base) of a name: side "l", "r" or "" (no side marker)."""
-    for pattern, sides in _SIDE_PATTERNS:
-        hit = pattern.match(name)
-        if hit:
-            return sides[hit.group("side")], hit.group("base")
-    return "", name
-
-
-def pair_left_right(names: Sequence[str]) -> tuple[list[tuple[int, int]], list[str]]:
-    """Left/right partners by name: ([(left index, right index), ...], unpaired names).
-
-    Side markers: suffix `_l`/`_r` or `_left`/`_right`, prefix `l_`/`r_`. A marked name whose
-    partner with the other marker is missing pairs with the unmarked base name: MyoFullBody
-    marks only the left arm muscles (`DELT1` is the right deltoid, `DELT1_left` the left one).
-    Names without a marker and no marked partner are midline parts (not listed as unpaired);
-    marked names left without a partner are returned as unpaired. Sorted by left name.
-    """
-    index = {n: i for i, n in enumerate(names)}
-    by_base: dict[str, dict[str, int]] = {}
-    for i, n in enumerate(names):
-        side, base = _side(n)
-        if side:
-            if side in by_base.setdefault(base, {}):
-                raise InputError(f"names: two {side!r}-side entries for {base!r} ({n!r})")
-            by_base[base][side] = i
-    pairs, unpaired = [], []
-    for base, sides in by_base.items():
-        left, right = sides.get("l"), sides.get("r")
-        if left is None and base in index:
-            left = index[base]
-        if right is None and base in index:
-            right = index[base]
-        if left is None or right is None or left == right:
-            unpaired.extend(names[i] for i in sides.values())
-        else:
-            pairs.append((left, right))
-    pairs.sort(key=lambda p: names[p[0]])
-    return pairs, sorted(unpaired)
-
-
-def mirror_x(points: np.ndarray, sagittal_x: float) -> np.ndarray:
-    """Points (..., 3) mirrored about the plane x = sagittal_x: (2 x0 - x, y, z)."""
-    out = np.array(points, dtype=np.float64, copy=True)
-    out[..., 0] = 2.0 * sagittal_x - out[..., 0]
-    return out
 
 
 # --- input checks ---------------------------------------------------------------------------
@@ -321,128 +96,6 @@ def _faces(faces: np.ndarray, n_vertices: int, name: str) -> np.ndarray:
     return faces.astype(np.int32)
 
 
-# --- Warp scene -----------------------------------------------------------------------------
-
-
-class _Scene:
-    """The skin, the bones and the muscles as Warp meshes, all shifted by -`origin` (the skin's
-    bounding-box centre) for float32 precision. Keeps the wp.Mesh objects alive while their ids
-    are in use; `add_parts` makes one winding-number mesh per part (bone or muscle)."""
-
-    def __init__(self, skin_v: np.ndarray, skin_f: np.ndarray, device: str):
-        self.device = device
-        self.origin = 0.5 * (skin_v.min(axis=0) + skin_v.max(axis=0))
-        self.skin = wp.Mesh(points=self.vec3(skin_v), indices=self.ints(skin_f.ravel()))
-        self.skin_ids = wp.array([self.skin.id], dtype=wp.uint64, device=device)
-        self.rays = wp.array(_SKIN_RAYS.astype(np.float32), dtype=wp.vec3, device=device)
-        self.max_dist = 4.0 * float(np.linalg.norm(np.ptp(skin_v, axis=0))) + 1.0
-        self.parts: dict[str, tuple] = {}
-        self.keep: list = []
-
-    def vec3(self, points: np.ndarray):
-        local = np.asarray(points, dtype=np.float64).reshape(-1, 3) - self.origin
-        return wp.array(local.astype(np.float32), dtype=wp.vec3, device=self.device)
-
-    def ints(self, values: np.ndarray):
-        return wp.array(np.asarray(values, dtype=np.int32), dtype=wp.int32, device=self.device)
-
-    def floats(self, values: np.ndarray):
-        return wp.array(np.asarray(values, dtype=np.float32), dtype=float, device=self.device)
-
-    def _far(self, points: np.ndarray) -> float:
-        return self.max_dist + 2.0 * float(np.abs(points - self.origin).max())
-
-    def add_parts(self, key: str, vertices, faces, offsets, face_part, capsules=None) -> None:
-        """Part b = vertices[offsets[b]:offsets[b+1]] with the faces (global indices) whose
-        face_part is b, stored under `key` as (meshes, ids, box_lo, box_hi, capsules) for
-        `union_distance`; capsules = (start (B+1,), a (C, 3), b (C, 3), r (C,)) as in
-        `union_signed_distance_kernel` (default none)."""
-        order = np.argsort(face_part, kind="stable")
-        starts = np.searchsorted(face_part[order], np.arange(len(offsets)))
-        meshes, lo, hi = [], [], []
-        for b in range(len(offsets) - 1):
-            verts = vertices[offsets[b] : offsets[b + 1]]
-            tris = faces[order[starts[b] : starts[b + 1]]] - offsets[b]
-            meshes.append(
-                wp.Mesh(
-                    points=self.vec3(verts),
-                    indices=self.ints(tris.ravel()),
-                    support_winding_number=True,
-                )
-            )
-            lo.append(verts.min(axis=0))
-            hi.append(verts.max(axis=0))
-        ids = wp.array([m.id for m in meshes], dtype=wp.uint64, device=self.device)
-        if capsules is None:
-            capsules = (np.zeros(len(offsets), np.int32), np.zeros((0, 3)), np.zeros((0, 3)), [])
-        start, cap_a, cap_b, cap_r = capsules
-        caps = (self.ints(start), self.vec3(cap_a), self.vec3(cap_b), self.floats(cap_r))
-        self.parts[key] = (meshes, ids, self.vec3(np.array(lo)), self.vec3(np.array(hi)), caps)
-
-    def union_mesh(self, vertices: np.ndarray, faces: np.ndarray):
-        """One wp.Mesh of all `vertices` / `faces` (no winding numbers), and its id array."""
-        mesh = wp.Mesh(points=self.vec3(vertices), indices=self.ints(faces.ravel()))
-        self.keep.append(mesh)
-        return wp.array([mesh.id], dtype=wp.uint64, device=self.device)
-
-    def inside_skin(self, points: np.ndarray) -> np.ndarray:
-        """(P,) bool: points (P, 3) inside the skin (three-ray first-hit vote)."""
-        out = wp.zeros(len(points), dtype=wp.int32, device=self.device)
-        if len(points):
-            wp.launch(
-                first_hit_inside_kernel,
-                dim=len(points),
-                inputs=[self.skin.id, self.vec3(points), self.rays, self._far(points)],
-                outputs=[out],
-                device=self.device,
-            )
-        return out.numpy().astype(bool)
-
-    def distance(self, points: np.ndarray, mesh_ids, point_mesh: np.ndarray | None = None):
-        """(P,) unsigned distance of points (P, 3) to mesh mesh_ids[point_mesh[i]] (default 0)."""
-        if len(points) == 0:
-            return np.zeros(0)
-        which = np.zeros(len(points), np.int32) if point_mesh is None else point_mesh
-        out = wp.empty(len(points), dtype=float, device=self.device)
-        wp.launch(
-            closest_distance_kernel,
-            dim=len(points),
-            inputs=[mesh_ids, self.vec3(points), self.ints(which), self._far(points)],
-            outputs=[out],
-            device=self.device,
-        )
-        return out.numpy().astype(np.float64)
-
-    def union_distance(
-        self, key: str, points: np.ndarray, max_dist: np.ndarray | None = None
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """`union_signed_distance_kernel` over the parts `key`: (P,) signed distance and (P,)
-        part. Without max_dist only the inside depths are computed (outside: 0 and -1)."""
-        _, ids, lo, hi, caps = self.parts[key]
-        dist = wp.zeros(len(points), dtype=float, device=self.device)
-        part = wp.zeros(len(points), dtype=wp.int32, device=self.device)
-        if len(points):
-            limit = np.zeros(len(points)) if max_dist is None else max_dist
-            wp.launch(
-                union_signed_distance_kernel,
-                dim=len(points),
-                inputs=[
-                    self.vec3(points),
-                    self.floats(limit),
-                    ids,
-                    lo,
-                    hi,
-                    *caps,
-                    WINDING_ACCURACY,
-                    WINDING_THRESHOLD,
-                    int(max_dist is not None),
-                ],
-                outputs=[dist, part],
-                device=self.device,
-            )
-        return dist.numpy().astype(np.float64), part.numpy()
-
-
 # --- the criteria ---------------------------------------------------------------------------
 
 
@@ -458,7 +111,7 @@ def _percentiles(values: np.ndarray, qs: Sequence[int], prefix: str = "p") -> di
 
 
 def inside_skin_criterion(
-    scene: _Scene, points: np.ndarray, group: np.ndarray, names: Sequence[str], label: str
+    scene: CriteriaScene, points: np.ndarray, group: np.ndarray, names: Sequence[str], label: str
 ) -> dict[str, Any]:
     """Fraction of `points` (P, 3) inside the skin, and the worst groups.
 
@@ -500,7 +153,7 @@ def inside_skin_criterion(
 
 
 def penetration_criterion(
-    scene: _Scene, samples: np.ndarray, muscle: np.ndarray, muscle_names, bone_names
+    scene: CriteriaScene, samples: np.ndarray, muscle: np.ndarray, muscle_names, bone_names
 ) -> dict[str, Any]:
     """How deep muscle slice samples (P, 3) lie inside bones, metres (>= 0).
 
@@ -535,7 +188,7 @@ def penetration_criterion(
 
 
 def fat_thickness_criterion(
-    scene: _Scene, skin_v: np.ndarray, muscle_v: np.ndarray, muscle_f: np.ndarray
+    scene: CriteriaScene, skin_v: np.ndarray, muscle_v: np.ndarray, muscle_f: np.ndarray
 ) -> dict[str, Any]:
     """Fat-layer thickness between muscles and skin, per skin vertex, metres.
 
@@ -652,7 +305,7 @@ def muscle_symmetry_criterion(
 
 
 def bone_symmetry_criterion(
-    scene: _Scene, bone_v, bone_offsets, bone_names: Sequence[str], sagittal_x: float
+    scene: CriteriaScene, bone_v, bone_offsets, bone_names: Sequence[str], sagittal_x: float
 ) -> dict[str, Any]:
     """Left/right symmetry of the bones, metres.
 
@@ -807,7 +460,9 @@ def fit_criteria(
     sample_muscle = np.repeat(np.arange(n_muscles), n_slices * n_samples)
     vertex_bone = np.repeat(np.arange(n_bones), np.diff(offsets))
     muscle_v, muscle_f, muscle_off = muscle_meshes(centres, axes, n_samples, *ends)
-    scene = _Scene(skin_v, skin_f, device)
+    from fitting.criteria_scene import CriteriaScene
+
+    scene = CriteriaScene(skin_v, skin_f, device)
     scene.add_parts("bones", bone_v, bone_f, offsets, face_bone)
     muscle_of_face = np.repeat(np.arange(n_muscles), len(muscle_f) // n_muscles)
     capsules = muscle_capsules(centres, axes, *ends)

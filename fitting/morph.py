@@ -74,6 +74,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from fitting.warp_scene import ShiftedScene
 from scenes.errors import InputError
 from scenes.muscle_mesh import ring_angles, slice_samples
 
@@ -116,9 +117,6 @@ RELOCATE_PLANE_DIRECTIONS = 20
 #: Centre relocation: a step stays in the slice plane if the gradient's in-plane part is at
 #: least this long (the gradient at least 30 degrees away from the plane normal).
 IN_PLANE_MIN = 0.5
-#: Winding-number accuracy and threshold for the bone inside test (Warp's defaults).
-WINDING_ACCURACY = 2.0
-WINDING_THRESHOLD = 0.5
 
 
 @dataclass(frozen=True)
@@ -195,53 +193,27 @@ def _number(value, name: str, allow_zero: bool = False) -> float:
 # --- Warp queries on the skin and the bones ---------------------------------------------------
 
 
-class _Scene:
-    """The skin and the union of the bones as Warp BVHs, shifted by -`origin` (the skin's
-    bounding-box centre) so that float32 precision does not depend on where the body stands."""
+class _MorphScene(ShiftedScene):
+    """The skin and the union of the bones (with winding numbers) as Warp BVHs, shifted by
+    -`origin` (`ShiftedScene`)."""
 
     def __init__(self, skin_v, skin_f, bone_v, bone_f, device: str):
-        import warp as wp
-
-        self.wp = wp
-        self.device = device
-        lo, hi = skin_v.min(axis=0), skin_v.max(axis=0)
-        self.origin = 0.5 * (lo + hi)
-        self.extent = float(np.linalg.norm(hi - lo))
-        self.skin = wp.Mesh(points=self.vec3(skin_v), indices=self.ints(skin_f.ravel()))
-        self.bones = wp.Mesh(
+        super().__init__(skin_v, skin_f, device)
+        self.bones = self.wp.Mesh(
             points=self.vec3(bone_v), indices=self.ints(bone_f.ravel()), support_winding_number=True
         )
-
-    def vec3(self, points: np.ndarray, shift: bool = True):
-        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-        if shift:
-            p = p - self.origin
-        return self.wp.array(p.astype(np.float32), dtype=self.wp.vec3, device=self.device)
-
-    def floats(self, values: np.ndarray):
-        return self.wp.array(np.asarray(values, np.float32), dtype=float, device=self.device)
-
-    def ints(self, values: np.ndarray):
-        return self.wp.array(np.asarray(values, np.int32), dtype=self.wp.int32, device=self.device)
 
     def _far(self, points: np.ndarray) -> float:
         """A distance larger than any from these points to the meshes."""
         p = np.asarray(points).reshape(-1, 3) - self.origin
         return 2.0 * (self.extent + float(np.abs(p).max(initial=0.0))) + 1.0
 
-    def _launch(self, kernel, n: int, inputs, out_types):
-        wp = self.wp
-        outs = [wp.empty(n, dtype=t, device=self.device) for t in out_types]
-        if n:
-            wp.launch(kernel, dim=n, inputs=inputs, outputs=outs, device=self.device)
-        return [o.numpy() for o in outs]
-
     def skin_sdf(self, points: np.ndarray):
         """Signed distance (P,) to the skin (negative inside) and its unit gradient (P, 3)."""
         from fitting.morph_kernels import skin_sdf
 
         wp = self.wp
-        d, g = self._launch(
+        d, g = self.launch(
             skin_sdf,
             len(points),
             [self.skin.id, self.vec3(points), self._far(points)],
@@ -256,7 +228,7 @@ class _Scene:
         from fitting.morph_kernels import skin_depth_known_inside
 
         wp = self.wp
-        d, g = self._launch(
+        d, g = self.launch(
             skin_depth_known_inside,
             len(points),
             [self.skin.id, self.vec3(points), self.ints(use_sign), float(max_dist)],
@@ -267,9 +239,10 @@ class _Scene:
     def bone_sdf(self, points: np.ndarray):
         """Signed distance (P,) to the union of the bones (winding-number sign) and gradient."""
         from fitting.morph_kernels import bone_sdf
+        from scenes.inside import WINDING_ACCURACY, WINDING_THRESHOLD
 
         wp = self.wp
-        d, g = self._launch(
+        d, g = self.launch(
             bone_sdf,
             len(points),
             [
@@ -288,7 +261,7 @@ class _Scene:
         whether it was a front face (bool), first bone hit distance; inf where none."""
         from fitting.morph_kernels import cast_room
 
-        t_s, cos_s, front, t_b = self._launch(
+        t_s, cos_s, front, t_b = self.launch(
             cast_room,
             len(origins),
             [
@@ -320,7 +293,7 @@ def _project_step(grad: np.ndarray, amount: np.ndarray, normal: np.ndarray, plan
     return step
 
 
-def _admissible_points(scene: _Scene, points: np.ndarray, margin: float, use_bones: bool):
+def _admissible_points(scene: _MorphScene, points: np.ndarray, margin: float, use_bones: bool):
     """(P,) bool: at least `margin` inside the skin and (if use_bones) outside the bones; and
     the skin signed distance (P,)."""
     ds, _ = scene.skin_sdf(points)
@@ -331,7 +304,7 @@ def _admissible_points(scene: _Scene, points: np.ndarray, margin: float, use_bon
     return good, ds
 
 
-def _project(scene: _Scene, centres, normals, margin: float, use_bones: bool, todo):
+def _project(scene: _MorphScene, centres, normals, margin: float, use_bones: bool, todo):
     """Projection steps moving the centres of rows `todo` until at least `margin` inside the
     skin and (if use_bones) outside the bones; a centre whose violation does not shrink by a
     tenth in a step continues with 3D steps. Returns centres (N, 3), ok (N,) bool, the skin
@@ -392,7 +365,7 @@ def _stencil(normals: np.ndarray, a0: np.ndarray, n_plane: int) -> np.ndarray:
     return np.concatenate([in_plane, np.broadcast_to(cube, (len(normals), 26, 3))], axis=1)
 
 
-def _search(scene: _Scene, centres, normals, a0, margin: float, use_bones: bool, todo):
+def _search(scene: _MorphScene, centres, normals, a0, margin: float, use_bones: bool, todo):
     """For rows `todo`: the nearest admissible point c + r e over the radii RELOCATE_RADII_M
     (smallest first) and the `_stencil` directions e (first in order on ties). Returns points
     (N, 3), found (N,) bool."""
@@ -416,7 +389,7 @@ def _search(scene: _Scene, centres, normals, a0, margin: float, use_bones: bool,
     return c, found
 
 
-def _relocate(scene: _Scene, centres, normals, a0, margin: float):
+def _relocate(scene: _MorphScene, centres, normals, a0, margin: float):
     """Admissible centres (module doc). Returns centres (N, 3), ok (N,) bool (admissible for
     dilation), their skin signed distance (N,), and the number of projection steps."""
     every = np.ones(len(centres), dtype=bool)
@@ -448,7 +421,7 @@ def _relocate(scene: _Scene, centres, normals, a0, margin: float):
 
 
 def _direct(
-    scene: _Scene,
+    scene: _MorphScene,
     c,
     depth,
     u,
@@ -561,7 +534,7 @@ def _direct(
 
 
 def _iterative(
-    scene: _Scene,
+    scene: _MorphScene,
     c,
     lengths,
     k_max,
@@ -607,7 +580,7 @@ def _iterative(
             np.maximum(k_eval[active] - dk_s[active], 0.0),
             np.minimum(k_good[active] + dk_d[active], k_max[active]),
         )
-        viol, bone = scene._launch(
+        viol, bone = scene.launch(
             slice_samples_admissible,
             len(active) * n,
             [
@@ -729,7 +702,7 @@ def morph_slices(
     normal = normal / np.where(nlen > 0.0, nlen, 1.0)
 
     t0 = time.perf_counter()
-    scene = _Scene(skin_v, skin_f, bone_v, bone_f, device)
+    scene = _MorphScene(skin_v, skin_f, bone_v, bone_f, device)
     t1 = time.perf_counter()
     c, ok, depth, reloc_steps = _relocate(scene, c0, normal, a0, fat_margin)
     moved = np.linalg.norm(c - c0, axis=1)

@@ -95,3 +95,34 @@ def muscle_meshes(
     faces = faces0[None, :, :] + (per * np.arange(m_count))[:, None, None]
     offsets = per * np.arange(m_count + 1, dtype=np.int64)
     return verts.reshape(-1, 3), faces.reshape(-1, 3).astype(np.int32), offsets
+
+
+def muscle_capsules(
+    slice_centres: np.ndarray,
+    slice_axes: np.ndarray,
+    origins: np.ndarray | None = None,
+    insertions: np.ndarray | None = None,
+    margin: float = 1.0e-5,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Capsules that contain every muscle of `muscle_meshes` (for culling inside tests).
+
+    Muscle m's chain is [origin, c_0 .. c_{S-1}, insertion] with radii [0, R_0 .. R_{S-1}, 0],
+    R_s = sqrt(|A0|^2 + |A1|^2) >= |cos t A0 + sin t A1| for every t. The mesh between two
+    consecutive chain points lies in the convex hull of their rings, hence within
+    max(R_k, R_k+1) of the segment joining them; so does every point where the mesh's winding
+    number is non-zero (each band between two rings, closed by its planar ring caps, is a
+    closed surface in that hull). Radii get `margin` metres for float32 rounding.
+
+    Returns: start (M+1,) int32 (muscle m owns capsules start[m]:start[m+1]), a (C, 3), b (C, 3),
+    r (C,), C = M (S + 1).
+    """
+    centres = np.asarray(slice_centres, dtype=np.float64)
+    m_count, s_count = centres.shape[:2]
+    first = centres[:, 0] if origins is None else np.asarray(origins, dtype=np.float64)
+    last = centres[:, -1] if insertions is None else np.asarray(insertions, dtype=np.float64)
+    chain = np.concatenate([first[:, None], centres, last[:, None]], axis=1)
+    radius = np.sqrt(np.square(np.asarray(slice_axes, dtype=np.float64)).sum(axis=(2, 3)))
+    radius = np.pad(radius, ((0, 0), (1, 1)))
+    r = np.maximum(radius[:, :-1], radius[:, 1:]) + margin
+    start = ((s_count + 1) * np.arange(m_count + 1)).astype(np.int32)
+    return start, chain[:, :-1].reshape(-1, 3), chain[:, 1:].reshape(-1, 3), r.ravel()

@@ -53,7 +53,7 @@ class SkinQuery:
     def __init__(self, points: np.ndarray, faces: np.ndarray, device: str = "cpu"):
         import warp as wp
 
-        from fitting.criteria import _SKIN_RAYS
+        from fitting.criteria_kernels import SKIN_RAYS as _SKIN_RAYS
 
         pts = np.asarray(points, dtype=np.float64)
         self.device = device
@@ -81,7 +81,7 @@ class SkinQuery:
         """(P,) float64: 0 for points (P, 3) inside the skin, else their distance to it (m)."""
         import warp as wp
 
-        from fitting.criteria import closest_distance_kernel, first_hit_inside_kernel
+        from fitting.criteria_kernels import closest_distance_kernel, first_hit_inside_kernel
         from sim.deform_kernels import winding_above
 
         pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
@@ -281,7 +281,7 @@ class LayerMeter:
     def _near_surface(query: SkinQuery, points: np.ndarray, depth_out: np.ndarray) -> np.ndarray:
         import warp as wp
 
-        from fitting.criteria import closest_distance_kernel
+        from fitting.criteria_kernels import closest_distance_kernel
 
         dist = wp.empty(len(points), dtype=float, device=query.device)
         ids = wp.array([query.mesh.id], dtype=wp.uint64, device=query.device)

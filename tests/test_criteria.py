@@ -20,15 +20,13 @@ from fitting.criteria import (
     CRITERIA_FORMAT,
     fit_criteria,
     format_criteria_table,
-    mirror_x,
-    muscle_capsules,
-    pair_left_right,
 )
 from fitting.resample import muscle_mesh, slices_from_pcsa
+from fitting.symmetry import mirror_x, pair_left_right
 from scenes.errors import InputError
 from scenes.inside import points_inside, signed_distance
 from scenes.mesh_volume import part_volumes
-from scenes.muscle_mesh import muscle_meshes, slice_samples
+from scenes.muscle_mesh import muscle_capsules, muscle_meshes, slice_samples
 
 R_SKIN = 0.10
 
