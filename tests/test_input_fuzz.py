@@ -228,7 +228,7 @@ def small_stage(john_fit, tmp_path_factory):
 @settings(FUZZ, max_examples=8)
 @given(data=st.data())
 def test_mutated_stages_for_preview(small_stage, tmp_path, data):
-    from exports.render import StageReader
+    from exports.stage_reader import StageReader
 
     stage = tmp_path / "stage.usdc"
     stage.write_bytes(data.draw(byte_mutations(small_stage.read_bytes())))

@@ -28,8 +28,6 @@ from exports.contact_sheet import (
 from exports.render import (
     Camera,
     RenderSettings,
-    SceneMesh,
-    StageReader,
     fit_picture,
     fitted_scene,
     frame_camera,
@@ -38,6 +36,8 @@ from exports.render import (
     render_fitted,
     render_stage_frames,
 )
+from exports.scene_mesh import SceneMesh
+from exports.stage_reader import StageReader
 from exports.usd_static import StageStatic
 from exports.usd_writer import UsdAnimationWriter
 from fitting.fit import fit_body
