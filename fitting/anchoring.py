@@ -54,6 +54,8 @@ import numpy as np
 from scenes.errors import InputError
 from scenes.muscle_mesh import loft_faces, slice_samples
 
+#: Anchor kinds: rigid on a bone segment, trilinear in a muscle part (the per-frame kernels
+#: test against the same values).
 KIND_BONE = 0
 KIND_MUSCLE = 1
 #: `AnchorParams.bone_weights` choices.
@@ -99,9 +101,9 @@ class AnchorParams:
     """
 
     k_nearest: int = 3
-    # 2 cm rather than 1: on the CMU walk the skin's RMS edge strain falls from 0.219 to 0.168
-    # (the seams between components crease less) while the elbow and knee volumes at 120
-    # degrees (0.94, 0.99) and the twisted wrist (0.99) stay; wider blends cost knee volume.
+    # 2 cm rather than 1: the seams between neighbouring components crease less (a lower RMS
+    # edge strain on the CMU walk) while the elbow and knee volumes at 120 degrees and the
+    # twisted wrist hold; wider blends cost knee volume.
     blend_width: float = 0.02
     min_box: float = 0.01
     end_box_fraction: float = 1.0

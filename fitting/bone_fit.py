@@ -194,7 +194,7 @@ class _Distances:
         slack = np.linalg.norm(points - ref_point, axis=1) + BOUND_SLACK_M
         return ref_dist - slack, ref_dist + slack
 
-    def exact(self, points: np.ndarray, rows: np.ndarray, subset: np.ndarray | None = None):
+    def query_exact(self, points: np.ndarray, rows: np.ndarray, subset: np.ndarray | None = None):
         """Query `rows` of `points` (all vertices, or the vertices `subset`) exactly; they become
         their own references. Returns closest points, outward directions and signed distances
         of those rows."""
@@ -403,7 +403,7 @@ def correct_maps(
     for _ in range(max_iterations):
         _, upper_bound = dist.bounds(s_q, sample)
         rows = np.flatnonzero((upper_bound > -(margin + BAND_M)) & free[s_groups].any(axis=1))
-        _, normal, d = dist.exact(s_q, rows, sample)
+        _, normal, d = dist.query_exact(s_q, rows, sample)
         near = d > -(margin + BAND_M)
         rows, normal, d = rows[near], normal[near], d[near]
         violating = int((d > -margin).sum())
@@ -497,7 +497,7 @@ def _check(dist: _Distances, q: np.ndarray, ids: np.ndarray, count: int, margin:
     deep (outside included), and the largest outside distances (M,), at all positions q."""
     _, upper_bound = dist.bounds(q)
     rows = np.flatnonzero(upper_bound > -margin)
-    _, _, d = dist.exact(q, rows)
+    _, _, d = dist.query_exact(q, rows)
     out = d > 0.0
     max_out = np.zeros(count)
     np.maximum.at(max_out, ids[rows[out]], d[out])

@@ -515,9 +515,9 @@ def _pct(x: float) -> str:
 
 def format_criteria_table(criteria: dict[str, Any]) -> str:
     """A compact two-column summary of `fit_criteria`'s dict (or its JSON loaded back)."""
-    ms, bv = criteria["muscle_samples_in_skin"], criteria["bone_vertices_in_skin"]
+    muscles_in, bones_in = criteria["muscle_samples_in_skin"], criteria["bone_vertices_in_skin"]
     pen, fat = criteria["muscle_bone_penetration"], criteria["fat_thickness"]
-    sc, vol, sym = criteria["scale_factors"], criteria["volumes"], criteria["symmetry"]
+    scale, volume, mirror = criteria["scale_factors"], criteria["volumes"], criteria["symmetry"]
 
     def worst(items: list, key: str = "name") -> str:
         return f", worst {items[0][key]}" if items else ""
@@ -535,13 +535,14 @@ def format_criteria_table(criteria: dict[str, Any]) -> str:
     rows = [
         (
             "muscle samples inside skin",
-            f"{_pct(ms['fraction'])} ({ms['outside']} of {ms['points']} out, "
-            f"{outside(ms, 'muscles')})",
+            f"{_pct(muscles_in['fraction'])} ({muscles_in['outside']} of "
+            f"{muscles_in['points']} out, "
+            f"{outside(muscles_in, 'muscles')})",
         ),
         (
             "bone vertices inside skin",
-            f"{_pct(bv['fraction'])} ({bv['outside']} of {bv['points']} out, "
-            f"{outside(bv, 'bones')})",
+            f"{_pct(bones_in['fraction'])} ({bones_in['outside']} of {bones_in['points']} out, "
+            f"{outside(bones_in, 'bones')})",
         ),
         (
             "muscle samples in bone: max / p95",
@@ -556,23 +557,25 @@ def format_criteria_table(criteria: dict[str, Any]) -> str:
         ),
         (
             "scale LS/LC axial / cross",
-            f"{sc['axial_min']:.3f}..{sc['axial_max']:.3f} / "
-            f"{sc['cross_min']:.3f}..{sc['cross_max']:.3f} ({len(sc['segments'])} segments)",
+            f"{scale['axial_min']:.3f}..{scale['axial_max']:.3f} / "
+            f"{scale['cross_min']:.3f}..{scale['cross_max']:.3f} "
+            f"({len(scale['segments'])} segments)",
         ),
         (
             "volume bone / muscle of skin",
-            f"{_pct(vol['bone_fraction'])} / {_pct(vol['muscle_fraction'])} "
-            f"(skin {1000.0 * vol['skin_m3']:.1f} L)",
+            f"{_pct(volume['bone_fraction'])} / {_pct(volume['muscle_fraction'])} "
+            f"(skin {1000.0 * volume['skin_m3']:.1f} L)",
         ),
         (
             "symmetry muscles rms / max",
-            f"{_mm(sym['muscles']['rms_m'])} / {_mm(sym['muscles']['max_m'])} "
-            f"({sym['muscles']['pairs']} pairs, plane x = {sym['sagittal_x_m']:.4f} m)",
+            f"{_mm(mirror['muscles']['rms_m'])} / {_mm(mirror['muscles']['max_m'])} "
+            f"({mirror['muscles']['pairs']} pairs, plane x = {mirror['sagittal_x_m']:.4f} m)",
         ),
         (
             "symmetry bones centroid / surface",
-            f"{_mm(sym['bones']['centroid_rms_m'])} / {_mm(sym['bones']['surface_rms_m'])} rms, "
-            f"max {_mm(sym['bones']['surface_max_m'])} ({sym['bones']['pairs']} pairs)",
+            f"{_mm(mirror['bones']['centroid_rms_m'])} / "
+            f"{_mm(mirror['bones']['surface_rms_m'])} rms, "
+            f"max {_mm(mirror['bones']['surface_max_m'])} ({mirror['bones']['pairs']} pairs)",
         ),
     ]
     width = max(len(k) for k, _ in rows)

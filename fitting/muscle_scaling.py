@@ -109,15 +109,17 @@ def eq1_matrices(
             raise InputError(f"{name}: muscle {int(bad[0])} has zero length (origin = insertion)")
     sz = ls / l0
     sx = cross_ratio * sz
+    # Eq. 1's factors: M_0 takes the generic muscle to the z axis at the origin, M_S scales it,
+    # M_0^-1 takes it back, M_T moves its origin to the scaled one and M_R turns it about there.
     r0 = rotation_between(d, np.broadcast_to([0.0, 0.0, 1.0], d.shape))
-    m0 = _homogeneous(r0, -np.einsum("mij,mj->mi", r0, o))
-    m0_inv = _homogeneous(np.transpose(r0, (0, 2, 1)), o)
-    ms = np.zeros((len(o), 4, 4))
-    ms[:, 0, 0], ms[:, 1, 1], ms[:, 2, 2], ms[:, 3, 3] = sx, sx, sz, 1.0
-    mt = _homogeneous(None, os_ - o)
+    to_axis = _homogeneous(r0, -np.einsum("mij,mj->mi", r0, o))
+    from_axis = _homogeneous(np.transpose(r0, (0, 2, 1)), o)
+    scale = np.zeros((len(o), 4, 4))
+    scale[:, 0, 0], scale[:, 1, 1], scale[:, 2, 2], scale[:, 3, 3] = sx, sx, sz, 1.0
+    translate = _homogeneous(None, os_ - o)
     rot = rotation_between(d, ds)
-    mr = _homogeneous(rot, os_ - np.einsum("mij,mj->mi", rot, os_))  # rotate about O_s
-    return mr @ mt @ m0_inv @ ms @ m0
+    rotate = _homogeneous(rot, os_ - np.einsum("mij,mj->mi", rot, os_))
+    return rotate @ translate @ from_axis @ scale @ to_axis
 
 
 def eq1_matrix(
