@@ -536,23 +536,11 @@ def top_skin_weights(
     return top_i.astype(np.int32), top_w / total
 
 
-def compute_anchors(model, params: AnchorParams | None = None, device: str = "cpu") -> Anchors:
-    """Anchor every skin vertex of a `FittedModel` (module doc) and build its springs.
-
-    Args:
-        model: a `fitting.fitted_model.FittedModel` (skin, bones with segments, sites, slices).
-        params: AnchorParams (defaults if None).
-        device: Warp device of the mesh queries.
-    """
-    import warp as wp
-
-    from fitting.anchoring_kernels import closest_on_mesh, nearest_meshes
-
-    p = (params or AnchorParams()).validate()
-    t_start = time.perf_counter()
-    verts, faces, centres, axes, origins, insertions = _model_arrays(model)
-    n_vert, (m_count, s_count) = len(verts), centres.shape[:2]
-    k = p.k_nearest
+def _usable_muscles(model, centres: np.ndarray, axes: np.ndarray, p: AnchorParams):
+    """Which muscles and parts a vertex may be anchored to: eligible (M,) bool, skip (M, S+1)
+    bool (parts spanning a joint, `joint_parts`) and off_line (M,) bool (a slice centre more
+    than max_centre_offset from the muscle's site polyline)."""
+    m_count, s_count = centres.shape[:2]
     semi = np.linalg.norm(axes, axis=-1)
     eligible = np.all(semi >= max(p.min_semi_axis, 1e-12), axis=(1, 2))
     if not np.any(eligible):
@@ -572,14 +560,23 @@ def compute_anchors(model, params: AnchorParams | None = None, device: str = "cp
     offsets_all = np.asarray(model.site_offsets)
     off_line = centre_offsets(centres, sites_all, offsets_all).max(axis=1) > p.max_centre_offset
     eligible &= ~np.all(skip, axis=1) & ~off_line
-    mus_ids = np.flatnonzero(eligible).astype(np.int32)
-    surf_v, surf_f, surf_part = muscle_surfaces(
-        centres[mus_ids], axes[mus_ids], origins[mus_ids], insertions[mus_ids], p.n_around
-    )
-    # Per muscle: the faces of the parts it may be anchored to, and their parts.
-    muscle_faces = [surf_f[~skip[m][surf_part]] for m in mus_ids]
-    muscle_face_parts = [surf_part[~skip[m][surf_part]] for m in mus_ids]
+    return eligible, skip, off_line
 
+
+def _nearest_components(model, verts, surf_v, muscle_faces, p: AnchorParams, device: str):
+    """The Warp queries: per skin vertex (V,) the k nearest components (the eligible muscles'
+    surfaces `surf_v` (N, P, 3) with their allowed `muscle_faces`, then each segment's bones).
+
+    Returns dist (V, k) metres, comp (V, k) component index (-1: none; >= N: bone segment
+    segments[comp - N]), face (V, k) closest face in that component, segments (B,) the bone
+    segments in component order, fallback_segment (V,) the nearest bone's segment, and the
+    seconds spent up to the bone query and on the component query."""
+    import warp as wp
+
+    from fitting.anchoring_kernels import closest_on_mesh, nearest_meshes
+
+    t_start = time.perf_counter()
+    n_vert, k = len(verts), p.k_nearest
     bone_v = np.asarray(model.bone_vertices, dtype=np.float64)
     bone_f = np.asarray(model.bone_faces, dtype=np.int64)
     face_off = np.asarray(model.bone_face_offsets, dtype=np.int64)
@@ -648,21 +645,23 @@ def compute_anchors(model, params: AnchorParams | None = None, device: str = "cp
     t_near = time.perf_counter()
     if np.any(comp[:, 0] < 0):
         raise InputError("anchoring: a skin vertex found no component (max_dist too small?)")
+    seconds = {"bone_query": t_query - t_start, "components": t_near - t_query}
+    return dist, comp, face, segments, fallback_segment, seconds
 
-    # Weights from the distance gaps; slots with no candidate get weight 0.
-    gap = (dist - dist[:, :1]) / p.blend_width
-    weights = np.where(comp >= 0, _smoothstep(1.0 - gap), 0.0)
-    weights[:, 0] = 1.0
-    n_mus = len(mus_ids)
-    is_mus = (comp >= 0) & (comp < n_mus)
-    is_bone = comp >= n_mus
-    kinds = np.where(is_mus, KIND_MUSCLE, KIND_BONE).astype(np.int32)
-    indices = np.zeros((n_vert, k), dtype=np.int32)
-    coords = np.zeros((n_vert, k, 3))
-    indices[is_bone] = segments[comp[is_bone] - n_mus]
-    coords[is_bone] = np.broadcast_to(verts[:, None], (n_vert, k, 3))[is_bone]
 
-    # Trilinear coordinates of the muscle candidates.
+def _muscle_coordinates(geometry, candidates, p: AnchorParams, out):
+    """Trilinear coordinates of every muscle candidate in its part's hexahedron, written into
+    out = (kinds, indices, coords, weights) (V, k) in place. A failed primary becomes rigid on
+    the nearest bone's segment; a failed secondary drops out (weight 0).
+
+    geometry = (verts (V, 3), centres (M, S, 3), axes (M, S, 2, 3), origins (M, 3),
+    insertions (M, 3)); candidates = (comp, face, is_mus (V, k), mus_ids (N,), the allowed
+    faces' parts per eligible muscle, fallback_segment (V,)). Returns ok (C,) per candidate,
+    si (C,) its slot and primary (C,) the failed primaries."""
+    verts, centres, axes, origins, insertions = geometry
+    comp, face, is_mus, mus_ids, muscle_face_parts, fallback_segment = candidates
+    kinds, indices, coords, weights = out
+    s_count = centres.shape[1]
     rc, ra, rb = anchor_rectangles(
         centres, axes, origins, insertions, p.min_box, p.end_box_fraction
     )
@@ -694,18 +693,83 @@ def compute_anchors(model, params: AnchorParams | None = None, device: str = "cp
     indices[bad_v, bad_s] = fallback_segment[bad_v]
     coords[bad_v, bad_s] = verts[bad_v]
     weights[bad_v[bad_s > 0], bad_s[bad_s > 0]] = 0.0
-    weights = weights / weights.sum(axis=1, keepdims=True)
-    distances = np.where(comp >= 0, dist, 0.0)
+    return ok, si, primary
+
+
+def _use_skin_weights(model, p: AnchorParams, verts: np.ndarray, out) -> np.ndarray:
+    """Where `p.bone_weights` asks for the skin's own weights ("skin", or "auto" on painted
+    weights), vertices anchored to bones only take their k largest LBS weights instead, written
+    into out = (kinds, indices, coords, weights, distances) (V, k) in place. Returns (V,) bool:
+    the vertices that did."""
+    kinds, indices, coords, weights, distances = out
     painted = getattr(model, "metadata", {}).get("lbs_weights") == "painted"
-    skin_weighted = np.zeros(n_vert, dtype=bool)
+    skin_weighted = np.zeros(len(verts), dtype=bool)
     if p.bone_weights == "skin" or (p.bone_weights == "auto" and painted):
         skin_weighted = np.all((kinds == KIND_BONE) | (weights == 0.0), axis=1)
-        s_idx, s_w = top_skin_weights(model.lbs_indices, model.lbs_weights, k)
+        s_idx, s_w = top_skin_weights(model.lbs_indices, model.lbs_weights, p.k_nearest)
         kinds[skin_weighted] = KIND_BONE
         indices[skin_weighted] = s_idx[skin_weighted]
         weights[skin_weighted] = s_w[skin_weighted]
         coords[skin_weighted] = verts[skin_weighted][:, None, :]
         distances[skin_weighted] = 0.0
+    return skin_weighted
+
+
+def compute_anchors(model, params: AnchorParams | None = None, device: str = "cpu") -> Anchors:
+    """Anchor every skin vertex of a `FittedModel` (module doc) and build its springs.
+
+    Args:
+        model: a `fitting.fitted_model.FittedModel` (skin, bones with segments, sites, slices).
+        params: AnchorParams (defaults if None).
+        device: Warp device of the mesh queries.
+
+    The steps: the usable muscles and parts (`_usable_muscles`), their surfaces, the nearest
+    components of every vertex (`_nearest_components`), blend weights from the distance gaps,
+    the trilinear coordinates of the muscle candidates (a failed primary falls back to its
+    nearest bone), the skin's own weights for vertices on bones only, then the springs.
+    """
+    p = (params or AnchorParams()).validate()
+    t_start = time.perf_counter()
+    verts, faces, centres, axes, origins, insertions = _model_arrays(model)
+    n_vert, (m_count, s_count) = len(verts), centres.shape[:2]
+    k = p.k_nearest
+    eligible, skip, off_line = _usable_muscles(model, centres, axes, p)
+    mus_ids = np.flatnonzero(eligible).astype(np.int32)
+    surf_v, surf_f, surf_part = muscle_surfaces(
+        centres[mus_ids], axes[mus_ids], origins[mus_ids], insertions[mus_ids], p.n_around
+    )
+    # Per muscle: the faces of the parts it may be anchored to, and their parts.
+    muscle_faces = [surf_f[~skip[m][surf_part]] for m in mus_ids]
+    muscle_face_parts = [surf_part[~skip[m][surf_part]] for m in mus_ids]
+    t_query = time.perf_counter()
+    dist, comp, face, segments, fallback_segment, seconds = _nearest_components(
+        model, verts, surf_v, muscle_faces, p, device
+    )
+    t_near = time.perf_counter()
+
+    # Weights from the distance gaps; slots with no candidate get weight 0.
+    gap = (dist - dist[:, :1]) / p.blend_width
+    weights = np.where(comp >= 0, _smoothstep(1.0 - gap), 0.0)
+    weights[:, 0] = 1.0
+    n_mus = len(mus_ids)
+    is_mus = (comp >= 0) & (comp < n_mus)
+    is_bone = comp >= n_mus
+    kinds = np.where(is_mus, KIND_MUSCLE, KIND_BONE).astype(np.int32)
+    indices = np.zeros((n_vert, k), dtype=np.int32)
+    coords = np.zeros((n_vert, k, 3))
+    indices[is_bone] = segments[comp[is_bone] - n_mus]
+    coords[is_bone] = np.broadcast_to(verts[:, None], (n_vert, k, 3))[is_bone]
+
+    # Trilinear coordinates of the muscle candidates; failed solves fall back or drop out.
+    ok, si, primary = _muscle_coordinates(
+        (verts, centres, axes, origins, insertions),
+        (comp, face, is_mus, mus_ids, muscle_face_parts, fallback_segment),
+        p,
+        (kinds, indices, coords, weights),
+    )
+    weights = weights / weights.sum(axis=1, keepdims=True)
+    distances = np.where(comp >= 0, dist, 0.0)
+    skin_weighted = _use_skin_weights(model, p, verts, (kinds, indices, coords, weights, distances))
 
     edges, rest, offsets, nbrs, nbr_rest = skin_springs(verts, faces)
     t_end = time.perf_counter()
@@ -724,8 +788,8 @@ def compute_anchors(model, params: AnchorParams | None = None, device: str = "cp
         "skin_weighted_vertices": int(skin_weighted.sum()),
         "mean_distance_m": float(dist[:, 0].mean()),
         "seconds": {
-            "bone_query": round(t_query - t_start, 4),
-            "components": round(t_near - t_query, 4),
+            "bone_query": round(t_query - t_start + seconds["bone_query"], 4),
+            "components": round(seconds["components"], 4),
             "solve_and_springs": round(t_end - t_near, 4),
         },
     }
