@@ -14,6 +14,7 @@ from math import comb
 
 import numpy as np
 
+from fitting.checks import point_array
 from scenes.errors import InputError
 
 #: Default maximum degree of a fitted action-line curve: up to 5 points are interpolated, longer
@@ -22,15 +23,6 @@ MAX_DEFAULT_DEGREE = 4
 
 # 8-point Gauss-Legendre rule on [-1, 1] for the arc-length integrals.
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(8)
-
-
-def _as_points(points: np.ndarray, name: str) -> np.ndarray:
-    pts = np.asarray(points, dtype=np.float64)
-    if pts.ndim != 2 or pts.shape[1] != 3:
-        raise InputError(f"{name}: expected an array of shape (P, 3), got {pts.shape}")
-    if not np.all(np.isfinite(pts)):
-        raise InputError(f"{name}: contains NaN or infinite coordinates")
-    return pts
 
 
 def bernstein_matrix(degree: int, t: np.ndarray) -> np.ndarray:
@@ -79,7 +71,7 @@ def bezier_tangent(ctrl: np.ndarray, t: np.ndarray, normalize: bool = False) -> 
 
 def chord_length_params(points: np.ndarray) -> np.ndarray:
     """Chord-length parameters (P,) in [0, 1] of ordered points (P, 3): t_0 = 0, t_{P-1} = 1."""
-    pts = _as_points(points, "points")
+    pts = point_array(points, "points")
     seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
     total = seg.sum()
     if not total > 0.0:
@@ -182,7 +174,7 @@ def fit_bezier(
         (D+1, 3) control points. The curve starts exactly at points[0] and ends exactly at
         points[-1]; the interior control points solve the linear least-squares problem.
     """
-    pts = _as_points(points, "points")
+    pts = point_array(points, "points")
     n = len(pts)
     if n < 2:
         raise InputError(f"points: an action line needs at least 2 points, got {n}")

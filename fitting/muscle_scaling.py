@@ -22,19 +22,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from fitting.checks import point_array
 from scenes.errors import InputError
 
 #: The paper's cross-section scale factor S_x / S_z = S_y / S_z.
 CROSS_RATIO = 0.4
-
-
-def _as_vectors(x: np.ndarray, name: str) -> np.ndarray:
-    a = np.asarray(x, dtype=np.float64)
-    if a.ndim != 2 or a.shape[1] != 3:
-        raise InputError(f"{name}: expected an array of shape (M, 3), got {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise InputError(f"{name}: contains NaN or infinite coordinates")
-    return a
 
 
 def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -90,10 +82,10 @@ def eq1_matrices(
     Returns:
         (M, 4, 4) homogeneous matrices M_R · M_T · M_0^-1 · M_S · M_0.
     """
-    o = _as_vectors(origins, "origins")
-    i = _as_vectors(insertions, "insertions")
-    os_ = _as_vectors(origins_scaled, "origins_scaled")
-    is_ = _as_vectors(insertions_scaled, "insertions_scaled")
+    o = point_array(origins, "origins", "M")
+    i = point_array(insertions, "insertions", "M")
+    os_ = point_array(origins_scaled, "origins_scaled", "M")
+    is_ = point_array(insertions_scaled, "insertions_scaled", "M")
     if not (len(o) == len(i) == len(os_) == len(is_)):
         raise InputError(
             "eq1: origins, insertions, origins_scaled, insertions_scaled must have the same "
