@@ -7,7 +7,7 @@ its formula, units (metres) and sign. Definitions:
 
 - Muscle slice samples: for slice (c, A0, A1) of every muscle, the n points
   c + cos(theta_k) A0 + sin(theta_k) A1, theta_k = 2 pi k / n (the ellipse rim; the same points
-  are the ring vertices of `fitting.resample.muscle_mesh` with n_around = n).
+  are the ring vertices of `scenes.muscle_mesh` with n_around = n).
 - Inside the skin: the skin is closed and consistently wound outward (`scenes.body` checks
   this), so a point is inside when the first surface hit along a ray from it is seen from the
   back (dot(ray, outward normal) > 0); three rays in fixed generic directions vote (majority).

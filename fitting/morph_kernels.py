@@ -27,6 +27,17 @@ def _grad(off: wp.vec3, d: float, sign: float, face_normal: wp.vec3) -> wp.vec3:
     return face_normal
 
 
+@wp.func
+def _signed_closest(
+    mesh: wp.uint64, p: wp.vec3, face: int, u: float, v: float, sign: float, on_surface: wp.vec3
+):
+    """Signed distance sign |p - x| from p to its closest mesh point x (face, u, v) and the
+    unit gradient (`_grad`; `on_surface` where p lies on the mesh)."""
+    off = p - wp.mesh_eval_position(mesh, face, u, v)
+    d = wp.length(off)
+    return sign * d, _grad(off, d, sign, on_surface)
+
+
 @wp.kernel
 def skin_sdf(
     mesh: wp.uint64,
@@ -42,10 +53,10 @@ def skin_sdf(
     p = points[i]
     q = wp.mesh_query_point(mesh, p, max_dist)
     if q.result:
-        off = p - wp.mesh_eval_position(mesh, q.face, q.u, q.v)
-        d = wp.length(off)
-        dist[i] = q.sign * d
-        grad[i] = _grad(off, d, q.sign, wp.mesh_eval_face_normal(mesh, q.face))
+        normal = wp.mesh_eval_face_normal(mesh, q.face)
+        d, g = _signed_closest(mesh, p, q.face, q.u, q.v, q.sign, normal)
+        dist[i] = d
+        grad[i] = g
     else:
         dist[i] = wp.nan
         grad[i] = wp.vec3(0.0, 0.0, 0.0)
@@ -69,20 +80,20 @@ def skin_depth_known_inside(
     if use_sign[i] != 0:
         q = wp.mesh_query_point(mesh, p, max_dist)
         if q.result:
-            off = p - wp.mesh_eval_position(mesh, q.face, q.u, q.v)
-            d = wp.length(off)
-            dist[i] = q.sign * d
-            grad[i] = _grad(off, d, q.sign, wp.mesh_eval_face_normal(mesh, q.face))
+            normal = wp.mesh_eval_face_normal(mesh, q.face)
+            d, g = _signed_closest(mesh, p, q.face, q.u, q.v, q.sign, normal)
+            dist[i] = d
+            grad[i] = g
         else:
             dist[i] = -max_dist
             grad[i] = wp.vec3(0.0, 0.0, 0.0)
     else:
         q = wp.mesh_query_point_no_sign(mesh, p, max_dist)
         if q.result:
-            off = p - wp.mesh_eval_position(mesh, q.face, q.u, q.v)
-            d = wp.length(off)
-            dist[i] = -d
-            grad[i] = _grad(off, d, -1.0, wp.mesh_eval_face_normal(mesh, q.face))
+            normal = wp.mesh_eval_face_normal(mesh, q.face)
+            d, g = _signed_closest(mesh, p, q.face, q.u, q.v, -1.0, normal)
+            dist[i] = d
+            grad[i] = g
         else:
             dist[i] = -max_dist
             grad[i] = wp.vec3(0.0, 0.0, 0.0)
@@ -105,10 +116,9 @@ def bone_sdf(
     p = points[i]
     q = wp.mesh_query_point_sign_winding_number(mesh, p, max_dist, accuracy, threshold)
     if q.result:
-        off = p - wp.mesh_eval_position(mesh, q.face, q.u, q.v)
-        d = wp.length(off)
-        dist[i] = q.sign * d
-        grad[i] = _grad(off, d, q.sign, wp.vec3(0.0, 0.0, 0.0))
+        d, g = _signed_closest(mesh, p, q.face, q.u, q.v, q.sign, wp.vec3(0.0, 0.0, 0.0))
+        dist[i] = d
+        grad[i] = g
     else:
         dist[i] = max_dist
         grad[i] = wp.vec3(0.0, 0.0, 0.0)
