@@ -359,6 +359,55 @@ def bone_symmetry_criterion(
 # --- the whole pass -------------------------------------------------------------------------
 
 
+def _bone_arrays(bone_vertices, bone_faces, bone_offsets, bone_names):
+    """`fit_criteria`'s bone arguments checked: vertices (N, 3), faces (K, 3) int32, offsets
+    (B+1,) int64, names (B,) and each face's bone (K,)."""
+    bone_v = _array(bone_vertices, "bone_vertices", (None, 3))
+    bone_f = _faces(_array(bone_faces, "bone_faces", (None, 3), int), len(bone_v), "bone_faces")
+    offsets = _array(bone_offsets, "bone_offsets", (None,), int).astype(np.int64)
+    if len(offsets) < 2 or offsets[0] != 0 or offsets[-1] != len(bone_v):
+        raise InputError(
+            f"bone_offsets: expected B+1 >= 2 values from 0 to {len(bone_v)} (bone_vertices), "
+            f"got {offsets[:3].tolist()}...{offsets[-1:].tolist()}"
+        )
+    if np.any(np.diff(offsets) < 3):
+        bad = int(np.argmax(np.diff(offsets) < 3))
+        raise InputError(f"bone_offsets: bone {bad} has fewer than 3 vertices")
+    n_bones = len(offsets) - 1
+    bone_names = _names(bone_names, "bone_names", n_bones)
+    owner = np.searchsorted(offsets, bone_f, side="right") - 1
+    if np.any(owner != owner[:, :1]):
+        bad = int(np.argmax(np.any(owner != owner[:, :1], axis=1)))
+        raise InputError(
+            f"bone_faces: triangle {bad} {bone_f[bad].tolist()} joins vertices of different "
+            f"bones {sorted(set(owner[bad].tolist()))} (indices are global into bone_vertices)"
+        )
+    face_bone = owner[:, 0]
+    faceless = np.setdiff1d(np.arange(n_bones), face_bone)
+    if len(faceless):
+        raise InputError(f"bone_faces: bone {bone_names[faceless[0]]!r} has no triangles")
+    return bone_v, bone_f, offsets, bone_names, face_bone
+
+
+def _muscle_arrays(slice_centres, slice_axes, muscle_names, muscle_origins, muscle_insertions):
+    """`fit_criteria`'s muscle arguments checked: centres (M, S, 3), axes (M, S, 2, 3), names
+    (M,) and the action-line ends [origins, insertions] ((M, 3) each or None)."""
+    centres = _array(slice_centres, "slice_centres", (None, None, 3))
+    n_muscles, n_slices = centres.shape[:2]
+    if n_muscles == 0 or n_slices == 0:
+        raise InputError(f"slice_centres: expected at least one muscle and slice, {centres.shape}")
+    axes = _array(slice_axes, "slice_axes", (n_muscles, n_slices, 2, 3))
+    muscle_names = _names(muscle_names, "muscle_names", n_muscles)
+    ends = [
+        None if e is None else _array(e, name, (n_muscles, 3))
+        for e, name in (
+            (muscle_origins, "muscle_origins"),
+            (muscle_insertions, "muscle_insertions"),
+        )
+    ]
+    return centres, axes, muscle_names, ends
+
+
 def fit_criteria(
     *,
     skin_vertices: np.ndarray,
@@ -380,6 +429,9 @@ def fit_criteria(
     sagittal_x: float | None = None,
 ) -> dict[str, Any]:
     """All fit-quality criteria of a fit, as a JSON-ready dict (see the module docstring).
+
+    Over 100 lines only for its argument list, their documentation and the result's layout:
+    the checks are `_bone_arrays` / `_muscle_arrays`, the work the `*_criterion` functions.
 
     Args:
         skin_vertices: (V, 3) skin, metres; skin_faces: (F, 3) triangles, closed, outward.
@@ -410,46 +462,17 @@ def fit_criteria(
     if len(skin_v) == 0:
         raise InputError("skin_vertices: expected at least one vertex")
     skin_f = _faces(_array(skin_faces, "skin_faces", (None, 3), int), len(skin_v), "skin_faces")
-    bone_v = _array(bone_vertices, "bone_vertices", (None, 3))
-    bone_f = _faces(_array(bone_faces, "bone_faces", (None, 3), int), len(bone_v), "bone_faces")
-    offsets = _array(bone_offsets, "bone_offsets", (None,), int).astype(np.int64)
-    if len(offsets) < 2 or offsets[0] != 0 or offsets[-1] != len(bone_v):
-        raise InputError(
-            f"bone_offsets: expected B+1 >= 2 values from 0 to {len(bone_v)} (bone_vertices), "
-            f"got {offsets[:3].tolist()}...{offsets[-1:].tolist()}"
-        )
-    if np.any(np.diff(offsets) < 3):
-        bad = int(np.argmax(np.diff(offsets) < 3))
-        raise InputError(f"bone_offsets: bone {bad} has fewer than 3 vertices")
+    bone_v, bone_f, offsets, bone_names, face_bone = _bone_arrays(
+        bone_vertices, bone_faces, bone_offsets, bone_names
+    )
     n_bones = len(offsets) - 1
-    bone_names = _names(bone_names, "bone_names", n_bones)
-    owner = np.searchsorted(offsets, bone_f, side="right") - 1
-    if np.any(owner != owner[:, :1]):
-        bad = int(np.argmax(np.any(owner != owner[:, :1], axis=1)))
-        raise InputError(
-            f"bone_faces: triangle {bad} {bone_f[bad].tolist()} joins vertices of different "
-            f"bones {sorted(set(owner[bad].tolist()))} (indices are global into bone_vertices)"
-        )
-    face_bone = owner[:, 0]
-    faceless = np.setdiff1d(np.arange(n_bones), face_bone)
-    if len(faceless):
-        raise InputError(f"bone_faces: bone {bone_names[faceless[0]]!r} has no triangles")
-    centres = _array(slice_centres, "slice_centres", (None, None, 3))
+    centres, axes, muscle_names, ends = _muscle_arrays(
+        slice_centres, slice_axes, muscle_names, muscle_origins, muscle_insertions
+    )
     n_muscles, n_slices = centres.shape[:2]
-    if n_muscles == 0 or n_slices == 0:
-        raise InputError(f"slice_centres: expected at least one muscle and slice, {centres.shape}")
-    axes = _array(slice_axes, "slice_axes", (n_muscles, n_slices, 2, 3))
-    muscle_names = _names(muscle_names, "muscle_names", n_muscles)
     segment_names = _names(segment_names, "segment_names", len(segment_names))
     axial = _array(axial_scale, "axial_scale", (len(segment_names),))
     cross = _array(cross_scale, "cross_scale", (len(segment_names),))
-    ends = [
-        None if e is None else _array(e, name, (n_muscles, 3))
-        for e, name in (
-            (muscle_origins, "muscle_origins"),
-            (muscle_insertions, "muscle_insertions"),
-        )
-    ]
     if not (isinstance(n_samples, int | np.integer) and n_samples >= 3):
         raise InputError(f"n_samples: expected an integer >= 3, got {n_samples!r}")
     x0 = float(skin_v[:, 0].mean()) if sagittal_x is None else float(sagittal_x)
