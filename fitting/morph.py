@@ -635,6 +635,9 @@ def morph_slices(
 ) -> MorphResult:
     """Scale every slice as far as the skin, the bones and the max dilation allow (§4.4).
 
+    Over 100 lines only for its documented arguments, their checks and the statistics it
+    reports: the work is `_relocate`, then `_direct` or `_iterative`.
+
     Args:
         centres: (M, S, 3) slice centres, metres (canonical frame).
         axes: (M, S, 2, 3) slice axis vectors A0, A1 (|A_i| = semi-axes), metres.
