@@ -330,9 +330,9 @@ class UsdAnimationWriter:
         return {"anatomorph": to_usd_dictionary(merged)}
 
     def _author_static(self) -> _Paths:
-        from pxr import Gf, Usd, UsdGeom, UsdSkel, Vt
+        from pxr import Usd, UsdGeom, UsdSkel
 
-        st, layer, paths = self.static, self._layer, _Paths()
+        layer, paths = self._layer, _Paths()
         stage = Usd.Stage.Open(layer)
         UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
         UsdGeom.SetStageMetersPerUnit(stage, 1.0)
@@ -344,24 +344,34 @@ class UsdAnimationWriter:
         root = UsdSkel.Root.Define(stage, "/Body")
         stage.SetDefaultPrim(root.GetPrim())
 
-        def mesh(path, points, faces, color, normals=None):
-            m = UsdGeom.Mesh.Define(stage, path)
-            m.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
-            m.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(faces), 3, np.int32)))
-            m.CreateFaceVertexIndicesAttr(
-                Vt.IntArray.FromNumpy(np.ascontiguousarray(faces, np.int32).ravel())
-            )
-            m.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(points))
-            m.CreateExtentAttr(Vt.Vec3fArray.FromNumpy(self._extent(points)))
-            m.CreateDisplayColorPrimvar(UsdGeom.Tokens.constant).Set(
-                Vt.Vec3fArray([Gf.Vec3f(*color)])
-            )
-            if normals is not None:
-                m.CreateNormalsAttr(Vt.Vec3fArray.FromNumpy(normals))
-                m.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
-            return m
+        self._author_skin(stage, paths)
+        self._author_muscles(stage, paths)
+        joint_ids, rest_usd = self._author_bones(stage, paths)
+        if "skeleton" in self.layers:
+            self._author_skeleton(stage, paths, joint_ids, rest_usd)
+        return paths
 
-        # Skin.
+    def _mesh(self, stage, path, points, faces, color, normals=None):
+        """A triangle mesh at `path` with its extent and constant displayColor."""
+        from pxr import Gf, UsdGeom, Vt
+
+        m = UsdGeom.Mesh.Define(stage, path)
+        m.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+        m.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(faces), 3, np.int32)))
+        m.CreateFaceVertexIndicesAttr(
+            Vt.IntArray.FromNumpy(np.ascontiguousarray(faces, np.int32).ravel())
+        )
+        m.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(points))
+        m.CreateExtentAttr(Vt.Vec3fArray.FromNumpy(self._extent(points)))
+        m.CreateDisplayColorPrimvar(UsdGeom.Tokens.constant).Set(Vt.Vec3fArray([Gf.Vec3f(*color)]))
+        if normals is not None:
+            m.CreateNormalsAttr(Vt.Vec3fArray.FromNumpy(normals))
+            m.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
+        return m
+
+    def _author_skin(self, stage, paths: _Paths) -> None:
+        """The skin mesh (and its polygons, UVs and material when the body has them)."""
+        st = self.static
         self._normals = (
             VertexNormals(st.skin_faces, len(st.skin_rest_points))
             if self.normals and "skin" in self.layers
@@ -369,7 +379,9 @@ class UsdAnimationWriter:
         )
         if "skin" in self.layers:
             rest_n = self._normals(st.skin_rest_points) if self._normals else None
-            skin = mesh("/Body/Skin", st.skin_rest_points, st.skin_faces, SKIN_COLOR, rest_n)
+            skin = self._mesh(
+                stage, "/Body/Skin", st.skin_rest_points, st.skin_faces, SKIN_COLOR, rest_n
+            )
             paths.skin_points = skin.GetPointsAttr().GetPath()
             paths.skin_extent = skin.GetExtentAttr().GetPath()
             if self.normals == "per_frame":
@@ -377,7 +389,12 @@ class UsdAnimationWriter:
             if st.skin_surface is not None:
                 self._author_surface(stage, skin, st.skin_surface)
 
-        # Muscles: one mesh per group, its muscles in model order.
+    def _author_muscles(self, stage, paths: _Paths) -> None:
+        """One mesh per muscle group, its muscles in model order as face subsets; also the
+        gather order of the per-frame muscle points."""
+        from pxr import UsdGeom, Vt
+
+        st = self.static
         if "muscles" in self.layers:
             UsdGeom.Xform.Define(stage, "/Body/Muscles")
         groups = sorted(set(st.muscle_groups))
@@ -396,7 +413,8 @@ class UsdAnimationWriter:
             k = len(members)
             faces = (st.muscle_faces[None] + (p * np.arange(k))[:, None, None]).reshape(-1, 3)
             a, b = self._group_point_offsets[g], self._group_point_offsets[g + 1]
-            gm = mesh(
+            gm = self._mesh(
+                stage,
                 f"/Body/Muscles/{_identifier(group, taken)}",
                 rest[a:b],
                 faces,
@@ -416,7 +434,12 @@ class UsdAnimationWriter:
                 _named(subset.GetPrim(), st.muscle_names[m])
             UsdGeom.Subset.SetFamilyType(gm, "muscle", UsdGeom.Tokens.partition)
 
-        # Bones: per segment an Xform in world coordinates, its bones in segment-local ones.
+    def _author_bones(self, stage, paths: _Paths) -> tuple[list[str], object]:
+        """Per segment an Xform in world coordinates, its bones in segment-local ones. Returns
+        the segments' prim names and rest transforms (the skeleton uses them too)."""
+        from pxr import UsdGeom
+
+        st = self.static
         if "bones" in self.layers:
             UsdGeom.Xform.Define(stage, "/Body/Bones")
         rest_usd = _usd_matrices(st.rest_xforms)
@@ -433,7 +456,8 @@ class UsdAnimationWriter:
             names: set[str] = set()
             for b in np.flatnonzero(st.bone_segments == j):
                 pts, faces = st.bone_mesh(int(b))
-                bm = mesh(
+                bm = self._mesh(
+                    stage,
                     f"{seg.GetPath()}/{_identifier(st.bone_names[b], names)}",
                     pts,
                     faces,
@@ -441,9 +465,7 @@ class UsdAnimationWriter:
                 )
                 _named(bm.GetPrim(), st.bone_names[b])
         self._bone_segments = np.array(paths.bone_segments, dtype=np.intp)
-        if "skeleton" in self.layers:
-            self._author_skeleton(stage, paths, joint_ids, rest_usd)
-        return paths
+        return joint_ids, rest_usd
 
     def _author_surface(self, stage, skin, surface) -> None:
         """The skin's polygons, UVs, subdivision scheme and textured material as given."""
