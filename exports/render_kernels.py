@@ -112,6 +112,9 @@ def render_samples(
     Camera: pinhole at `eye`; the ray through image point (x, y) in [-1, 1]^2 (x right, y up) is
     forward + x right + y up (right / up carry the half-extents of the image plane at distance 1).
     Translucent hits on the positive side of clip_plane (n . p > w) are skipped (cut-away).
+
+    Over 100 lines because one thread follows its ray through every layer and the floor's
+    shadow ray, and that state stays in one place; normals, shading and the sky are `wp.func`s.
     """
     s = wp.tid()
     pix = sample_pixel[s]

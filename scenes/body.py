@@ -383,16 +383,10 @@ def file_rotation(up: str, front: str | None, where: str) -> np.ndarray:
         raise SkinError(f"{where}: fields 'up' / 'front': {exc}") from None
 
 
-def read_skeleton_json(path: str | Path) -> dict:
-    """Parse and validate a skeleton JSON (format above).
-
-    Returns {"unit_m": float, "up": str, "rotation": (3, 3) file axes -> canonical,
-    "heads": (31, 3), "tails": (31, 3) with NaN rows where no tail was given, "landmarks"},
-    positions in the file's unit and axes. Raises SkinError.
-    """
-    path = Path(path)
+def _skeleton_file_json(path: Path):
+    """The JSON value in `path`; SkinError naming the file when it cannot be read or parsed."""
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
+        return json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise SkinError(f"{path}: skeleton file not found") from None
     except IsADirectoryError:
@@ -403,6 +397,17 @@ def read_skeleton_json(path: str | Path) -> dict:
         raise SkinError(f"{path}: not valid JSON ({exc})") from None
     except RecursionError:
         raise SkinError(f"{path}: not valid JSON (nested too deeply)") from None
+
+
+def read_skeleton_json(path: str | Path) -> dict:
+    """Parse and validate a skeleton JSON (format above).
+
+    Returns {"unit_m": float, "up": str, "rotation": (3, 3) file axes -> canonical,
+    "heads": (31, 3), "tails": (31, 3) with NaN rows where no tail was given, "landmarks"},
+    positions in the file's unit and axes. Raises SkinError.
+    """
+    path = Path(path)
+    data = _skeleton_file_json(path)
     if not isinstance(data, dict):
         raise SkinError(f"{path}: expected a JSON object at the top level")
     allowed = {"format", "version", "unit", "up", "front", "joints", "name", "landmarks"}
