@@ -94,10 +94,9 @@ class AnchorParams:
             weights), "distance" (the distance-gap blend above) or "auto" ("skin" when the
             fitted model's weights are painted, metadata "lbs_weights" == "painted", as for the
             built-in bodies; else "distance": the nearest-bone fallback of a user skin is cruder
-            than the distance blend). On the CMU walk (john, frames 1-60) "skin" takes the
-            flipped triangles from 3,170 to 2,404 (under the chin from 1,246 to 323) and the RMS
-            edge strain from 0.120 to 0.113; on a user skin's fallback weights it raises the
-            strain to 0.18.
+            than the distance blend). On the CMU walk "skin" flips fewer triangles (most of
+            the difference under the chin) and lowers the RMS edge strain; on a user skin's
+            fallback weights it raises the strain.
     """
 
     k_nearest: int = 3
