@@ -22,19 +22,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from fitting.checks import point_array
 from scenes.errors import InputError
 
 #: The paper's cross-section scale factor S_x / S_z = S_y / S_z.
 CROSS_RATIO = 0.4
-
-
-def _as_vectors(x: np.ndarray, name: str) -> np.ndarray:
-    a = np.asarray(x, dtype=np.float64)
-    if a.ndim != 2 or a.shape[1] != 3:
-        raise InputError(f"{name}: expected an array of shape (M, 3), got {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise InputError(f"{name}: contains NaN or infinite coordinates")
-    return a
 
 
 def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -90,10 +82,10 @@ def eq1_matrices(
     Returns:
         (M, 4, 4) homogeneous matrices M_R · M_T · M_0^-1 · M_S · M_0.
     """
-    o = _as_vectors(origins, "origins")
-    i = _as_vectors(insertions, "insertions")
-    os_ = _as_vectors(origins_scaled, "origins_scaled")
-    is_ = _as_vectors(insertions_scaled, "insertions_scaled")
+    o = point_array(origins, "origins", "M")
+    i = point_array(insertions, "insertions", "M")
+    os_ = point_array(origins_scaled, "origins_scaled", "M")
+    is_ = point_array(insertions_scaled, "insertions_scaled", "M")
     if not (len(o) == len(i) == len(os_) == len(is_)):
         raise InputError(
             "eq1: origins, insertions, origins_scaled, insertions_scaled must have the same "
@@ -109,15 +101,17 @@ def eq1_matrices(
             raise InputError(f"{name}: muscle {int(bad[0])} has zero length (origin = insertion)")
     sz = ls / l0
     sx = cross_ratio * sz
+    # Eq. 1's factors: M_0 takes the generic muscle to the z axis at the origin, M_S scales it,
+    # M_0^-1 takes it back, M_T moves its origin to the scaled one and M_R turns it about there.
     r0 = rotation_between(d, np.broadcast_to([0.0, 0.0, 1.0], d.shape))
-    m0 = _homogeneous(r0, -np.einsum("mij,mj->mi", r0, o))
-    m0_inv = _homogeneous(np.transpose(r0, (0, 2, 1)), o)
-    ms = np.zeros((len(o), 4, 4))
-    ms[:, 0, 0], ms[:, 1, 1], ms[:, 2, 2], ms[:, 3, 3] = sx, sx, sz, 1.0
-    mt = _homogeneous(None, os_ - o)
+    to_axis = _homogeneous(r0, -np.einsum("mij,mj->mi", r0, o))
+    from_axis = _homogeneous(np.transpose(r0, (0, 2, 1)), o)
+    scale = np.zeros((len(o), 4, 4))
+    scale[:, 0, 0], scale[:, 1, 1], scale[:, 2, 2], scale[:, 3, 3] = sx, sx, sz, 1.0
+    translate = _homogeneous(None, os_ - o)
     rot = rotation_between(d, ds)
-    mr = _homogeneous(rot, os_ - np.einsum("mij,mj->mi", rot, os_))  # rotate about O_s
-    return mr @ mt @ m0_inv @ ms @ m0
+    rotate = _homogeneous(rot, os_ - np.einsum("mij,mj->mi", rot, os_))
+    return rotate @ translate @ from_axis @ scale @ to_axis
 
 
 def eq1_matrix(
