@@ -37,7 +37,8 @@ def bench_poses(model, n_frames: int, seed: int = 5) -> tuple[np.ndarray, np.nda
     """(F, J, 3, 3) rotations and (F, J, 3) translations of F smooth synthetic poses: each
     joint turns about a fixed random axis by up to 0.4 rad (sinusoid, random phase), the root
     also translates a few centimetres."""
-    from sim.deformer import axis_angle_matrix, forward_kinematics
+    from sim.baselines import axis_angle_matrix
+    from sim.deformer import forward_kinematics
 
     rng = np.random.default_rng(seed)
     j_count = len(model.joint_names)

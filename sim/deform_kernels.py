@@ -33,11 +33,14 @@ Positions are float32, metres.
 
 import warp as wp
 
+from fitting.anchoring import KIND_BONE as ANCHOR_KIND_BONE
+from fitting.anchoring import KIND_MUSCLE as ANCHOR_KIND_MUSCLE
+
 #: Lengths below this (m) count as zero (coincident sites or samples).
 EPS_LEN = wp.constant(1.0e-9)
 #: Anchor kinds (`fitting.anchoring`): rigid on a segment, trilinear in a muscle part.
-KIND_BONE = wp.constant(0)
-KIND_MUSCLE = wp.constant(1)
+KIND_BONE = wp.constant(ANCHOR_KIND_BONE)
+KIND_MUSCLE = wp.constant(ANCHOR_KIND_MUSCLE)
 
 
 # --- curve helpers ----------------------------------------------------------------------------

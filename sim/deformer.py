@@ -40,9 +40,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fitting.resample import BELLY_PROFILES as _PROFILES
 from scenes.errors import InputError
+from scenes.skeleton import MIN_BONE_LENGTH
 
-BELLY_PROFILES = ("sine", "uniform")
+#: The slice area profiles of a muscle belly (`fitting.resample.BELLY_PROFILES`).
+BELLY_PROFILES = tuple(_PROFILES)
+
 #: The joints whose skin region the volume restoration keeps (by the child segment's name: the
 #: shoulders, elbows, wrists, hips, knees and ankles). Only the limb hinges: restoring the spine
 #: and neck regions too inflated the face and the trunk by normal offsets where no volume was
@@ -278,14 +282,6 @@ def forward_kinematics(
     return out_r, out_t
 
 
-def axis_angle_matrix(axis: np.ndarray, angle: float) -> np.ndarray:
-    """(3, 3) rotation by `angle` radians about `axis` (any length > 0), right-handed."""
-    a = np.asarray(axis, dtype=np.float64)
-    a = a / np.linalg.norm(a)
-    k = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
-    return np.eye(3) + np.sin(angle) * k + (1.0 - np.cos(angle)) * (k @ k)
-
-
 def wrap_sites(
     sites: np.ndarray,
     site_segments: np.ndarray,
@@ -336,7 +332,9 @@ def wrap_sites(
             for j in path_joints(parents, int(segs[i]), int(segs[i + 1])):
                 tau = float((heads[j] - pts[i]) @ d) / dd
                 r = float(np.linalg.norm(pts[i] + tau * d - heads[j]))
-                repeated = any(np.linalg.norm(heads[j] - heads[k]) < 1e-3 for _, k, _ in found)
+                repeated = any(
+                    np.linalg.norm(heads[j] - heads[k]) < MIN_BONE_LENGTH for _, k, _ in found
+                )
                 if 0.05 < tau < 0.95 and r <= max_distance and not repeated:
                     found.append((tau, j, r))
             end = start + 1 + len(found)  # row the span's second site will get
@@ -678,7 +676,9 @@ class Deformer:
         self._local_c = arr(local_c[..., 0].astype(f32), wp.vec3)
         self._local_a0 = arr(local_a[:, 0].astype(f32), wp.vec3)
         self._local_a1 = arr(local_a[:, 1].astype(f32), wp.vec3)
-        self._box = arr(box_scales(axes, anchors.min_box).reshape(ms, 2).astype(f32), wp.vec2)
+        self._box_scales = arr(
+            box_scales(axes, anchors.min_box).reshape(ms, 2).astype(f32), wp.vec2
+        )
 
         belly = np.sin(np.pi * fractions) if self.params.belly_profile == "sine" else None
         belly = np.ones_like(fractions) if belly is None else belly
@@ -755,7 +755,7 @@ class Deformer:
         self._setup_press(model, rest_skin, faces, n_around)
         self._setup_bone_clearance(model, rest_skin)
         self._anchored = wp.empty(v, dtype=wp.vec3, device=device)
-        self._x = [wp.empty(v, dtype=wp.vec3, device=device) for _ in range(2)]
+        self._relax_buffers = [wp.empty(v, dtype=wp.vec3, device=device) for _ in range(2)]
         self._previous = wp.empty(v, dtype=wp.vec3, device=device)
         self._before = wp.empty(v, dtype=wp.vec3, device=device)
         self._predicted = wp.empty(v, dtype=wp.vec3, device=device)
@@ -1201,7 +1201,7 @@ class Deformer:
                     self._scratch_a1,
                     self._sites,
                     self._site_offsets,
-                    self._box,
+                    self._box_scales,
                     self._belly,
                     self._beta,
                     float(p.min_area_scale),
@@ -1267,7 +1267,7 @@ class Deformer:
         predicted = self._predicted if use_inertia else target
         current = target
         for it in range(p.iterations):
-            out = self._x[it % 2]
+            out = self._relax_buffers[it % 2]
             relax.append(
                 wp.launch(
                     relax_springs,
@@ -1293,7 +1293,11 @@ class Deformer:
         volume = []
         if p.volume_restore > 0.0:
             volume = self._launch_region_volumes(current, record=True)
-            out = self._x[p.iterations % 2] if current is not target else self._x[0]
+            out = (
+                self._relax_buffers[p.iterations % 2]
+                if current is not target
+                else self._relax_buffers[0]
+            )
             volume.append(
                 wp.launch(
                     restore_volume,
@@ -1374,7 +1378,7 @@ class Deformer:
             if name == "press" and self._skin_mesh is not None:
                 self._skin_mesh.refit()
             if name == "relax" and self.skips_rigid:  # vertices an iteration skips stay anchored
-                for buffer in self._x[: min(p.iterations, 2)]:
+                for buffer in self._relax_buffers[: min(p.iterations, 2)]:
                     wp.copy(buffer, target)
             for cmd in launches:
                 cmd.launch()

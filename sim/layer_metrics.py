@@ -6,7 +6,7 @@ measure each of those, per frame, with the worst frame and the worst place:
 
 - **Outside depth** of a point (`outside_depths`): 0 inside the skin, else its distance to
   the skin surface (m). Inside means: the first surface hit along most of three fixed rays is
-  seen from the back (`fitting.criteria.first_hit_inside_kernel`), or, for a point that vote
+  seen from the back (`fitting.criteria_kernels.first_hit_inside_kernel`), or, for a point that vote
   calls outside, the skin's generalised winding number there exceeds 0.5 (so a point where
   the skin overlaps itself, covered twice, is inside).
 - **Muscles outside** (`muscle_containment`): share of muscle surface points deeper outside

@@ -18,8 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-#: Anchor kind of a bone anchor (`fitting.anchoring`).
-KIND_BONE = 0
+from fitting.anchoring import KIND_BONE
 
 
 def rigid_labels(

@@ -195,7 +195,8 @@ def turn_axis_angle(skeleton, turn: Turn) -> tuple[np.ndarray, float]:
 
 def pose_motion(skeleton, pose: Pose, share: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """Segment motions (R (J, 3, 3), t (J, 3)) of `pose` at `share` of its angles (0 = rest)."""
-    from sim.deformer import axis_angle_matrix, forward_kinematics
+    from sim.baselines import axis_angle_matrix
+    from sim.deformer import forward_kinematics
 
     local = np.tile(np.eye(3), (len(skeleton.names), 1, 1))
     for turn in pose.turns:
