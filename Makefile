@@ -36,7 +36,7 @@ test-blender: $(STAMP) $(BLENDER_STAMP)
 	ANATOMORPH_BLENDER_PYTHON=$(BLENDER_VENV)/bin/python $(BIN)/python -m pytest -q tests/test_blender.py
 
 pictures: $(STAMP)
-	$(BIN)/python -m exports.readme_pictures
+	$(BIN)/python -m sim.app.readme_pictures
 
 bench: $(STAMP)
 	$(BIN)/anatomorph bench all --json out/bench.json

@@ -4,7 +4,7 @@ existing file stays untouched until the new one is complete. Files get the usual
 (0666 less the umask), not mkstemp's 0600.
 
 Temporary files are named `.NAME.pidPID.XXXXXXXX<suffix>` (hidden, beside the target, tagged
-with the writing process). An exception, Ctrl-C or SIGTERM (`sim.commands.runtime` turns it
+with the writing process). An exception, Ctrl-C or SIGTERM (`sim.app.commands.runtime` turns it
 into an exception) removes them; a process killed outright (SIGKILL, power loss) cannot, so
 every new temporary file of a target first removes that target's leftovers: those of processes
 that no longer run, and untagged ones (`.NAME.XXXXXXXX.tmp`, older writers) not modified for

@@ -181,7 +181,7 @@ class ArticulatedBody:
             check.body_mass, model.body_mass, rtol=1e-4, atol=1e-9
         ):
             raise RuntimeError("the MJCF written by MjSpec.to_xml does not reload the same model")
-        # marks the file as ours (sim.commands.outputs), inside the <mujoco> element
+        # marks the file as ours (sim.app.commands.outputs), inside the <mujoco> element
         head, sep, rest = xml.partition(">")
         return write_text_atomic(path, f"{head}{sep}\n  <!-- written by anatomorph -->{rest}")
 

@@ -5,7 +5,7 @@ import numpy as np
 import trimesh
 
 from scenes.body import builtin_body, save_skeleton_json
-from sim.cli import main
+from sim.app.cli import main
 
 
 def run_cli(capsys, *args):

@@ -19,7 +19,7 @@ def john_fit(tmp_path_factory):
 
 @pytest.fixture
 def keep_signal_handlers():
-    """Restore SIGTERM/SIGHUP handling after a test that runs `sim.cli.main` in-process (the
+    """Restore SIGTERM/SIGHUP handling after a test that runs `sim.app.cli.main` in-process (the
     CLI turns them into exceptions)."""
     saved = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGHUP)}
     yield

@@ -1,4 +1,5 @@
-"""Motion capture to USD end to end (`sim.animate`, `anatomorph animate`) on john and the walk."""
+"""Motion capture to USD end to end (`sim.app.animate`, `anatomorph animate`) on john and the
+walk."""
 
 import subprocess
 import sys
@@ -9,7 +10,7 @@ import pytest
 from fitting.fit import fit_body
 from scenes.body import builtin_body
 from scenes.mocap import WALK
-from sim.animate import animate, segment_motion
+from sim.app.animate import animate, segment_motion
 
 FRAMES = "1:25"
 
@@ -144,7 +145,7 @@ def test_interrupted_export_leaves_previous_file(john, tmp_path):
 
 def _animate_cli(*args):
     return subprocess.run(
-        [sys.executable, "-m", "sim.cli", "animate", *map(str, args)],
+        [sys.executable, "-m", "sim.app.cli", "animate", *map(str, args)],
         capture_output=True,
         text=True,
     )
@@ -219,7 +220,7 @@ def test_a_cached_fit_with_other_anchoring_defaults_is_refitted(john, tmp_path):
     import dataclasses
 
     from fitting.fit import FitParams, fit_params_json
-    from sim.commands.animate import cache_path, resolve_model
+    from sim.app.commands.animate import cache_path, resolve_model
 
     model, _ = john
     assert model.metadata["fit_params"] == fit_params_json(FitParams())

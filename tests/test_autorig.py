@@ -15,7 +15,7 @@ from scenes.frames import YUP_TO_CANONICAL, axes_to_canonical, axis_vector
 from scenes.inside import signed_distance
 from scenes.scan_frame import candidate_rotations
 from scenes.skeleton import JOINT_NAMES
-from sim.bench_skeleton import joint_errors_cm, make_scan
+from sim.app.bench_skeleton import joint_errors_cm, make_scan
 
 
 @pytest.fixture(scope="module")
@@ -69,7 +69,7 @@ def test_transferred_weights_match_the_template(scan, rigged):
     from scenes.autorig import full_template
     from scenes.scan_frame import heading_rotation
     from scenes.template_pose import T_POSE_ANGLES, template_rig
-    from sim.bench_skeleton import random_macros
+    from sim.app.bench_skeleton import random_macros
 
     body, _, frame = rigged
     rig = template_rig()
@@ -81,7 +81,7 @@ def test_transferred_weights_match_the_template(scan, rigged):
 
 
 def test_skeleton_command_writes_a_loadable_file(scan, rigged, tmp_path):
-    from sim.cli import main
+    from sim.app.cli import main
 
     out = tmp_path / "scan.skeleton.json"
     assert main(["skeleton", str(scan.path), "-o", str(out)]) == 0
@@ -114,7 +114,7 @@ def test_implausible_meshes_are_refused_before_slow_work(tmp_path, scan):
 def test_fit_without_a_skeleton_uses_the_transferred_weights(scan, tmp_path, capsys):
     """`anatomorph fit --skin scan.obj` with no skeleton: rigged, fitted, weights marked
     painted (so the skin anchoring's "auto" bone weights take them)."""
-    from sim.cli import main
+    from sim.app.cli import main
 
     out, report = tmp_path / "scan.fit.npz", tmp_path / "report.json"
     args = ["fit", "--skin", str(scan.path), "-o", str(out), "--report", str(report)]

@@ -21,7 +21,7 @@ from fitting.fitted_model import load_fitted_model
 from fitting.npz_io import HEADER_KEY, ContainerError
 from scenes.errors import InputError
 from scenes.mocap import WALK
-from sim.commands.progress import Progress
+from sim.app.commands.progress import Progress
 
 pytestmark = pytest.mark.usefixtures("keep_signal_handlers")
 SHORT = ("--frames", "1:3")
@@ -187,7 +187,7 @@ def test_a_full_disk_is_one_line(john_fit, tmp_path, command):
     else:
         args = ["fit", "--body", "john", "-o", tmp_path / "j.fit.npz", "--no-picture"]
     result = subprocess.run(
-        [sys.executable, "-m", "sim.cli", *map(str, args)],
+        [sys.executable, "-m", "sim.app.cli", *map(str, args)],
         capture_output=True,
         text=True,
         preexec_fn=_limited_file_size(3_000_000),
@@ -201,7 +201,7 @@ def test_a_full_disk_is_one_line(john_fit, tmp_path, command):
 
 @pytest.fixture(scope="module")
 def stage(john_fit, tmp_path_factory):
-    from sim.animate import animate
+    from sim.app.animate import animate
 
     path = tmp_path_factory.mktemp("stage") / "walk.usdc"
     animate(load_fitted_model(john_fit), WALK, path, frames="1:4")
@@ -296,7 +296,7 @@ def test_progress_lines_when_stderr_is_not_a_terminal():
 
 
 def test_cluster_address_that_does_not_answer_fails_within_the_timeout():
-    from sim.sweep import probe_scheduler
+    from sim.app.sweep import probe_scheduler
 
     server = socket.socket()
     server.bind(("127.0.0.1", 0))

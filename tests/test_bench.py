@@ -9,7 +9,7 @@ import math
 import pytest
 
 from scenes.errors import InputError
-from sim.commands.bench import (
+from sim.app.commands.bench import (
     BENCHMARKS,
     collect,
     format_report,
@@ -18,7 +18,7 @@ from sim.commands.bench import (
     run,
     run_benchmark,
 )
-from sim.commands.bench import BenchContext as Ctx
+from sim.app.commands.bench import BenchContext as Ctx
 
 ROW_KEYS = {"name", "unit", "median", "target", "op", "ratio", "pass", "paper", "paper_ms"}
 
@@ -92,11 +92,13 @@ def test_bench_fit_reports_stages_and_morph_speedup():
 
 
 def test_missing_module_is_not_built_yet():
-    bench = dataclasses.replace(BENCHMARKS["frame"], requires="sim.bench_not_written_yet")
+    bench = dataclasses.replace(BENCHMARKS["frame"], requires="sim.app.bench_not_written_yet")
     result = run_benchmark(bench, Ctx(repeats=1))
     assert result["status"] == "not built yet" and result["rows"] == []
     report = {"machine": _machine(), "body": "john", "repeats": 1, "results": {"frame": result}}
-    assert "not built yet: module sim.bench_not_written_yet does not exist" in format_report(report)
+    assert "not built yet: module sim.app.bench_not_written_yet does not exist" in format_report(
+        report
+    )
     assert import_if_built("no_such_package_anatomorph.sub") is None
 
 
@@ -145,6 +147,6 @@ def test_rows_from_reports_take_medians_and_targets():
 
 
 def _machine():
-    from sim.commands.bench import machine_info
+    from sim.app.commands.bench import machine_info
 
     return machine_info()

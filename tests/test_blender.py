@@ -32,7 +32,7 @@ def demo(tmp_path_factory):
     from fitting.fit import fit_body
     from scenes.body import builtin_body
     from scenes.mocap import WALK
-    from sim.animate import animate
+    from sim.app.animate import animate
 
     folder = tmp_path_factory.mktemp("blender")
     stage = folder / "john_walk.usdc"

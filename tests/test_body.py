@@ -360,7 +360,7 @@ def test_inside_rejects_bad_input():
 
 
 def test_bodies_command(capsys, bodies):
-    from sim.cli import main
+    from sim.app.cli import main
 
     assert main(["bodies", "--json"]) == 0
     rows = json.loads(capsys.readouterr().out)

@@ -11,13 +11,13 @@ HEAVY = ("warp", "mujoco", "pxr", "trimesh")
 
 def _run(*args, **kw):
     return subprocess.run(
-        [sys.executable, "-m", "sim.cli", *args], capture_output=True, text=True, **kw
+        [sys.executable, "-m", "sim.app.cli", *args], capture_output=True, text=True, **kw
     )
 
 
 def test_help_is_fast_and_imports_nothing_heavy():
     code = (
-        "import sys, time; t = time.perf_counter(); from sim.cli import build_parser; "
+        "import sys, time; t = time.perf_counter(); from sim.app.cli import build_parser; "
         "build_parser().format_help(); "
         "print(time.perf_counter() - t); print(','.join(m for m in sys.modules))"
     )

@@ -14,7 +14,7 @@ from scenes.body import builtin_body, save_skeleton_json
 
 def _fit(*args, cwd=None):
     return subprocess.run(
-        [sys.executable, "-m", "sim.cli", "fit", *map(str, args)],
+        [sys.executable, "-m", "sim.app.cli", "fit", *map(str, args)],
         capture_output=True,
         text=True,
         cwd=cwd,

@@ -132,7 +132,7 @@ def _wait_for(predicate, timeout, what):
 
 def _long_animate(fit, stage):
     return subprocess.Popen(
-        [sys.executable, "-m", "sim.cli", "animate", str(fit), "--motion", str(WALK), "-o",
+        [sys.executable, "-m", "sim.app.cli", "animate", str(fit), "--motion", str(WALK), "-o",
          str(stage), "--set", "iterations=200"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
@@ -218,7 +218,7 @@ def test_sweep_workers_end_with_their_parent_and_finished_runs_are_kept(
     args = ["sweep", "--fit", john_fit, "--motion", WALK, "-o", out, "--frames", "1:11",
             "--workers", "2", "--set", "iterations=5,100,150"]  # fmt: skip
     proc = subprocess.Popen(
-        [sys.executable, "-m", "sim.cli", *map(str, args)],
+        [sys.executable, "-m", "sim.app.cli", *map(str, args)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     try:

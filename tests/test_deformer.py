@@ -27,7 +27,7 @@ from fitting.criteria import muscle_meshes
 from fitting.fit import fit_body
 from scenes.body import builtin_body
 from scenes.errors import InputError
-from sim.bench_frame import bench_frame, lbs_skin
+from sim.app.bench_frame import bench_frame, lbs_skin
 from sim.deform_kernels import winding_above
 from sim.deformer import Deformer, SimParams, axis_angle_matrix, forward_kinematics
 

@@ -14,8 +14,8 @@ import pytest
 from scenes.body import builtin_body
 from scenes.bvh import parse_bvh, read_bvh
 from scenes.frames import quat_wxyz_to_xyzw
+from sim.app.bench_drive import bench_drive
 from sim.articulated import articulated_from_body
-from sim.bench_drive import bench_drive
 from sim.drive import (
     SegmentTransforms,
     SimulationDiverged,

@@ -11,7 +11,7 @@ from scenes.body import builtin_body
 from scenes.bvh import read_bvh
 from scenes.bvh_convert import STYLES, convert_clip
 from scenes.mocap import WALK
-from sim.api import prepare_clip
+from sim.app.api import prepare_clip
 from sim.grounding import FloorStats, FloorTrack, vertical_correction
 
 RUN = WALK.parent / "cmu_09_01_run.bvh"

@@ -199,7 +199,7 @@ def motion_mutations(draw, text: str):
 @given(data=st.data())
 def test_mutated_bvh_motion_on_our_skeleton(john_skeleton, tmp_path, data):
     from scenes.bvh import read_bvh
-    from sim.animate import check_motion, mapping_warnings
+    from sim.app.animate import check_motion, mapping_warnings
     from sim.retarget import retarget
 
     clip = tmp_path / "clip.bvh"
@@ -218,7 +218,7 @@ def test_mutated_bvh_motion_on_our_skeleton(john_skeleton, tmp_path, data):
 
 @pytest.fixture(scope="module")
 def small_stage(john_fit, tmp_path_factory):
-    from sim.animate import animate
+    from sim.app.animate import animate
 
     path = tmp_path_factory.mktemp("stage") / "walk.usdc"
     animate(load_fitted_model(john_fit), WALK, path, frames="1:3")
@@ -254,7 +254,7 @@ OPTION_TEXT = st.text(max_size=12) | st.sampled_from(
     value=OPTION_TEXT,
 )
 def test_set_values(params, name_index, value):
-    from sim.commands.settings import apply_settings, settable_names
+    from sim.app.commands.settings import apply_settings, settable_names
 
     names = settable_names(params)
     name = names[name_index % len(names)]
@@ -264,9 +264,9 @@ def test_set_values(params, name_index, value):
 @settings(max_examples=150, deadline=None, derandomize=True)
 @given(text=OPTION_TEXT | st.from_regex(r"-?\d{0,4}:?-?\d{0,4}:?-?\d{0,3}", fullmatch=True))
 def test_frames_values(text):
-    from sim.animate import parse_frames
-    from sim.commands.preview import parse_frames as preview_frames
-    from sim.sweep import parse_grid
+    from sim.app.animate import parse_frames
+    from sim.app.commands.preview import parse_frames as preview_frames
+    from sim.app.sweep import parse_grid
 
     _accepted_or_ours(lambda: parse_frames(text, 317))
     _accepted_or_ours(lambda: preview_frames(text, 1.0, 316.0))

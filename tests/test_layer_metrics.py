@@ -122,7 +122,7 @@ def test_walk_layers_ours_against_lbs(john_walk_run):
 @pytest.fixture(scope="module")
 def john_walk_run():
     from scenes.mocap import WALK
-    from sim.api import load_fit, prepare_clip
+    from sim.app.api import load_fit, prepare_clip
 
     model = load_fit("john", cache_dir="out/test-cache")
     clip = prepare_clip(model, WALK, frames="1:41")
@@ -132,9 +132,9 @@ def john_walk_run():
 def test_pressing_keeps_the_muscles_under_the_skin_of_a_bent_knee():
     """Knee at 140 degrees: the pressed muscles stay inside the anatomorph skin; without the
     press the same skin lets more of them through."""
-    from sim.api import load_fit
+    from sim.app.api import load_fit
+    from sim.app.rom import pose_motion, select_poses
     from sim.deformer import Deformer, SimParams
-    from sim.rom import pose_motion, select_poses
 
     model = load_fit("john", cache_dir="out/test-cache")
     rot, trans = pose_motion(model.skeleton, select_poses("knee_flexion_140")[0])

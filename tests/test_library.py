@@ -1,4 +1,4 @@
-"""A mocap library onto one fit (`sim.library`, `anatomorph animate FIT --motion FOLDER`): one
+"""A mocap library onto one fit (`sim.app.library`, `anatomorph animate FIT --motion FOLDER`): one
 stage per clip, clips done with the same inputs skipped, failures listed, worker processes."""
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import pytest
 from fitting.fit import fit_body
 from scenes.body import builtin_body
 from scenes.mocap import WALK
-from sim.library import clip_paths, run_library, stage_key
+from sim.app.library import clip_paths, run_library, stage_key
 
 RUN = WALK.parent / "cmu_09_01_run.bvh"
 
@@ -41,7 +41,7 @@ def folder(tmp_path_factory):
 
 def test_folder_of_clips_with_workers(fit_path, folder, tmp_path):
     out = tmp_path / "stages"
-    cmd = [sys.executable, "-m", "sim.cli", "animate", str(fit_path), "--motion", str(folder)]
+    cmd = [sys.executable, "-m", "sim.app.cli", "animate", str(fit_path), "--motion", str(folder)]
     result = subprocess.run(
         [*cmd, "-o", str(out), "--workers", "2"], capture_output=True, text=True
     )
@@ -99,7 +99,7 @@ def test_bad_library_arguments(tmp_path, folder):
         [
             sys.executable,
             "-m",
-            "sim.cli",
+            "sim.app.cli",
             "animate",
             "john",
             "--motion",

@@ -43,7 +43,7 @@ from exports.usd_writer import UsdAnimationWriter
 from fitting.fit import fit_body
 from scenes.body import builtin_body
 from scenes.errors import InputError
-from sim.commands import preview
+from sim.app.commands import preview
 
 #: Silhouette area against the analytic disc (the issue's bound); the icosphere's inscribed
 #: polytope alone is ~0.05 % smaller.

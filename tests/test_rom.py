@@ -4,12 +4,12 @@ import numpy as np
 import pytest
 
 from scenes.errors import InputError
-from sim.rom import ROM_POSES, pose_motion, run_rom, select_poses
+from sim.app.rom import ROM_POSES, pose_motion, run_rom, select_poses
 
 
 @pytest.fixture(scope="module")
 def model():
-    from sim.api import load_fit
+    from sim.app.api import load_fit
 
     return load_fit("john", cache_dir="out/test-cache")
 
@@ -81,7 +81,16 @@ def test_rom_command_bad_options_are_one_line(tmp_path, extra, message):
     import sys
 
     out = subprocess.run(
-        [sys.executable, "-m", "sim.cli", "rom", "john", "-o", str(tmp_path / "r.usdc"), *extra],
+        [
+            sys.executable,
+            "-m",
+            "sim.app.cli",
+            "rom",
+            "john",
+            "-o",
+            str(tmp_path / "r.usdc"),
+            *extra,
+        ],
         capture_output=True,
         text=True,
         timeout=120,

@@ -1,7 +1,7 @@
-"""Parameter sweeps (`sim.sweep`, `sim.plots`, `anatomorph sweep`, `sim.api`) on the built-in body
-john and the CMU walk: a 3 x 2 sweep on 60 frames killed midway and completed by a re-run, a run
-that diverges recorded while the sweep goes on, the same runs on a Dask LocalCluster, the Python
-API agreeing with the sweep's rows.
+"""Parameter sweeps (`sim.app.sweep`, `sim.app.plots`, `anatomorph sweep`, `sim.app.api`) on the
+built-in body john and the CMU walk: a 3 x 2 sweep on 60 frames killed midway and completed by a
+re-run, a run that diverges recorded while the sweep goes on, the same runs on a Dask
+LocalCluster, the Python API agreeing with the sweep's rows.
 
 Tolerances: metrics of the same run key computed in two places (worker pool, Dask worker, this
 process) are compared exactly (the same inputs give the same bits on the CPU); only the
@@ -30,9 +30,9 @@ from fitting.fit import fit_body
 from scenes.body import builtin_body
 from scenes.errors import InputError
 from scenes.mocap import WALK
-from sim.commands.animate import cache_path
+from sim.app.commands.animate import cache_path
+from sim.app.sweep import expand_grid, parse_grid, read_record, run_key, run_sweep
 from sim.deformer import SimParams
-from sim.sweep import expand_grid, parse_grid, read_record, run_key, run_sweep
 
 STIFFNESS = (0.1, 1.0, 10.0)
 ITERATIONS = (5, 20)
@@ -64,7 +64,7 @@ def resumed(fit_path, tmp_path_factory):
     out = tmp_path_factory.mktemp("sweep")
     script = textwrap.dedent(
         f"""
-        from sim.sweep import run_sweep
+        from sim.app.sweep import run_sweep
         run_sweep({str(fit_path)!r}, {str(WALK)!r}, {GRID!r}, output={str(out)!r},
                   frames={FRAMES!r}, workers=2)
         """
@@ -177,7 +177,7 @@ def _namespace(**kw):
 
 
 def test_cli_command_on_a_finished_sweep(resumed, fit_path, capsys):
-    from sim.commands import sweep as command
+    from sim.app.commands import sweep as command
 
     _, result = resumed
     sets = ["edge_stiffness=0.1,1,10", "iterations=5,20"]
@@ -280,7 +280,7 @@ def test_cluster_runs_give_the_local_results(with_failure, fit_path, tmp_path):
 
 
 def test_api_run_clip_matches_the_sweep(with_failure, fit_path):
-    from sim.api import load_fit, prepare_clip
+    from sim.app.api import load_fit, prepare_clip
 
     _, local = with_failure
     model = load_fit(fit_path)

@@ -311,7 +311,7 @@ def run_rom(
     from exports.contact_sheet import write_png
     from exports.usd_static import StageStatic
     from exports.usd_writer import UsdAnimationWriter
-    from sim.animate import check_frame, write_state
+    from sim.app.animate import check_frame, write_state
     from sim.articulated import articulated_from_fitted
     from sim.baselines import UsdSkinner
     from sim.deformer import Deformer, SimParams

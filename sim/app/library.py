@@ -61,7 +61,7 @@ def _sha256(path: Path) -> str:
 
 def library_key(fit_path: Path, clip: Path, options: dict) -> str:
     """SHA-256 of what a clip's stage depends on (module docstring)."""
-    from sim.animate import _version
+    from sim.app.animate import _version
 
     mapping = options.get("mapping")
     blob = json.dumps(
@@ -112,8 +112,8 @@ def animate_clip(job: dict) -> ClipResult:
     """Worker: animate one clip (a picklable job dict from `run_library`); never raises for a
     bad clip or numerical trouble, it reports them."""
     from fitting.fitted_model import load_fitted_model
-    from sim.animate import animate
-    from sim.commands.runtime import quiet_warp
+    from sim.app.animate import animate
+    from sim.app.commands.runtime import quiet_warp
 
     clip, output = Path(job["clip"]), Path(job["output"])
     start = time.perf_counter()
@@ -225,7 +225,7 @@ def run_library(
     cluster: str | None = None,
 ) -> list[ClipResult]:
     """Animate every clip onto the fit at `fit_path` into `folder` (module docstring);
-    `options`: keyword arguments of `sim.animate.animate` (mode, frames, fps, ...); `report`
+    `options`: keyword arguments of `sim.app.animate.animate` (mode, frames, fps, ...); `report`
     gets one line per clip as it finishes; `cluster`: a Dask scheduler address
     ("tcp://host:8786") to run the clips on instead of local processes."""
     folder.mkdir(parents=True, exist_ok=True)

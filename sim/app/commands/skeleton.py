@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from sim.commands.outputs import check_output
+from sim.app.commands.outputs import check_output
 
 
 def unturned(body, frame):
@@ -27,7 +27,7 @@ def unturned(body, frame):
 
 def run(args: argparse.Namespace) -> int:
     from scenes.body import auto_rig_user_body, save_skeleton_json
-    from sim.commands.runtime import quiet_warp
+    from sim.app.commands.runtime import quiet_warp
 
     output = check_output(args.output, (".json",))
     quiet_warp()

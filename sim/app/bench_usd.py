@@ -120,7 +120,7 @@ def bench_usd(
     """Time, size and memory of writing `n_frames` frames (module docstring).
 
     The positional order `(model, params, n_frames)` is the contract of `anatomorph bench`
-    (`sim.commands.bench`).
+    (`sim.app.commands.bench`).
 
     Args:
         model: a `FittedModel` or a path to one; None: fit the built-in `john` (~10 s, untimed).

@@ -11,12 +11,12 @@ from scenes.errors import InputError
 
 
 def _command(name: str) -> Callable[[argparse.Namespace], int]:
-    """`run(args)` of `sim.commands.NAME`, imported only when the command runs."""
+    """`run(args)` of `sim.app.commands.NAME`, imported only when the command runs."""
 
     def run(args: argparse.Namespace) -> int:
         import importlib
 
-        return importlib.import_module(f"sim.commands.{name}").run(args)
+        return importlib.import_module(f"sim.app.commands.{name}").run(args)
 
     return run
 
@@ -259,7 +259,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True, help="USD stage to write (.usdc or .usda)")
     p.add_argument(
         "--poses",
-        help='comma-separated pose names (default: all; `python -c "from sim.rom import '
+        help='comma-separated pose names (default: all; `python -c "from sim.app.rom import '
         'pose_names; print(pose_names())"` lists them)',
     )
     p.add_argument(
@@ -376,7 +376,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if func is None:
         parser.print_help()
         return 2
-    from sim.commands.runtime import Terminated, raise_on_termination
+    from sim.app.commands.runtime import Terminated, raise_on_termination
 
     raise_on_termination()
     try:

@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 from scenes.errors import InputError
-from sim.commands.outputs import check_distinct, check_output
+from sim.app.commands.outputs import check_distinct, check_output
 
 #: Folder, beside a command's output, where fits of built-in bodies are cached.
 CACHE_FOLDER = ".anatomorph-cache"
@@ -24,7 +24,7 @@ def cache_path(name: str, cache_dir: Path) -> Path:
     import json
 
     from fitting.fit import FitParams, fit_params_json
-    from sim.sweep import anatomorph_version
+    from sim.app.sweep import anatomorph_version
 
     text = json.dumps(
         {"params": fit_params_json(FitParams()), "anatomorph": anatomorph_version()},
@@ -67,7 +67,7 @@ def resolve_model(spec: str, cache_dir: Path, progress=None):
 
 
 def output_paths(args: argparse.Namespace) -> dict[str, Path | None]:
-    """Every file `animate` will write, checked before any work (`sim.commands.outputs`)."""
+    """Every file `animate` will write, checked before any work (`sim.app.commands.outputs`)."""
     inputs = {"FIT_OR_BODY": args.model if str(args.model).endswith(".npz") else None}
     motion = args.motion if isinstance(args.motion, str) else args.motion[0]
     inputs |= {"--motion": motion, "--mapping": args.mapping}
@@ -90,10 +90,10 @@ def output_paths(args: argparse.Namespace) -> dict[str, Path | None]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sim.animate import animate
-    from sim.commands.progress import Progress
-    from sim.commands.runtime import quiet_warp
-    from sim.commands.settings import apply_settings, parse_assignments
+    from sim.app.animate import animate
+    from sim.app.commands.progress import Progress
+    from sim.app.commands.runtime import quiet_warp
+    from sim.app.commands.settings import apply_settings, parse_assignments
     from sim.deformer import SimParams
 
     motions = [args.motion] if isinstance(args.motion, str) else list(args.motion)
@@ -189,11 +189,11 @@ def run(args: argparse.Namespace) -> int:
 
 
 def run_library_command(args: argparse.Namespace, motions: list[str]) -> int:
-    """Several clips onto one fit (`sim.library`): one stage per clip in the folder -o."""
-    from sim.commands.runtime import quiet_warp
-    from sim.commands.settings import apply_settings, parse_assignments
+    """Several clips onto one fit (`sim.app.library`): one stage per clip in the folder -o."""
+    from sim.app.commands.runtime import quiet_warp
+    from sim.app.commands.settings import apply_settings, parse_assignments
+    from sim.app.library import clip_paths, run_library
     from sim.deformer import SimParams
-    from sim.library import clip_paths, run_library
 
     folder = Path(args.output)
     if folder.suffix.lower() in (".usdc", ".usda", ".usd"):
@@ -287,7 +287,7 @@ def parse_rest_frame(text: str):
 
 
 def format_floor(floor: dict) -> str:
-    """Summary lines of `sim.animate.AnimationResult.floor` (millimetres, m/s)."""
+    """Summary lines of `sim.app.animate.AnimationResult.floor` (millimetres, m/s)."""
     text = (
         f"floor: lowest skin point {1e3 * floor['lowest_min_m']:+.1f} to "
         f"{1e3 * floor['lowest_max_m']:+.1f} mm, more than 5 mm below on "

@@ -18,11 +18,11 @@ def run(args: argparse.Namespace) -> int:
     from exports.render import fit_picture, render_stage_frames
     from fitting.criteria import format_criteria_table
     from scenes.mocap import WALK
-    from sim.animate import animate
-    from sim.commands.animate import CACHE_FOLDER, format_floor, layer_table, resolve_model
-    from sim.commands.outputs import check_output
-    from sim.commands.progress import Progress
-    from sim.commands.runtime import quiet_warp
+    from sim.app.animate import animate
+    from sim.app.commands.animate import CACHE_FOLDER, format_floor, layer_table, resolve_model
+    from sim.app.commands.outputs import check_output
+    from sim.app.commands.progress import Progress
+    from sim.app.commands.runtime import quiet_warp
 
     out = Path(args.out)
     if out.exists() and not out.is_dir():

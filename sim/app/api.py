@@ -3,7 +3,7 @@
 
 Example::
 
-    from sim.api import SimParams, load_fit, prepare_clip, run_clip, sweep
+    from sim.app.api import SimParams, load_fit, prepare_clip, run_clip, sweep
 
     model = load_fit("john.fit.npz")        # or load_fit("john"): fit a built-in body
     result = run_clip(model, "walk.bvh", SimParams(edge_stiffness=1.0), frames="1:61")
@@ -65,7 +65,7 @@ BASELINE_METHODS = {"lbs": "linear", "dqs": "dual_quaternion"}
 def load_fit(fit: str | os.PathLike, cache_dir: str | os.PathLike | None = None):
     """A `FittedModel`: a .fit.npz file is loaded; a built-in body name (`anatomorph bodies`)
     is fitted with default parameters, and cached in CACHE_DIR when `cache_dir` is given
-    (`sim.commands.animate.resolve_model`)."""
+    (`sim.app.commands.animate.resolve_model`)."""
     from fitting.fit import fit_body
     from fitting.fitted_model import load_fitted_model
     from scenes.body import BUILTIN_BODIES, builtin_body
@@ -76,7 +76,7 @@ def load_fit(fit: str | os.PathLike, cache_dir: str | os.PathLike | None = None)
             raise InputError(f"{spec}: no such fitted model file")
         return load_fitted_model(spec)
     if cache_dir is not None:
-        from sim.commands.animate import resolve_model
+        from sim.app.commands.animate import resolve_model
 
         return resolve_model(spec, Path(cache_dir))[0]
     if spec not in BUILTIN_BODIES:
@@ -88,10 +88,10 @@ def load_fit(fit: str | os.PathLike, cache_dir: str | os.PathLike | None = None)
 
 
 def resolve_frames(motion, frames: str | tuple[int, int] | None) -> tuple[int, int]:
-    """Clip frames [a, b) of a `sim.retarget.RetargetedMotion` as `sim.animate.animate` plays
+    """Clip frames [a, b) of a `sim.retarget.RetargetedMotion` as `sim.app.animate.animate` plays
     them: 'A:B' text or a pair; None = the whole clip without its lead-in (frame 0 when it is
     the file's reference T- or A-pose, `sim.retarget.choose_rest`)."""
-    from sim.animate import check_frame_range, parse_frames
+    from sim.app.animate import check_frame_range, parse_frames
 
     n = motion.n_frames
     if isinstance(frames, tuple | list):
@@ -135,9 +135,9 @@ def drive_clip(
     model, moved, mode: str = "kinematic", first_frame: int = 0, ground: bool = True
 ) -> DrivenClip:
     """Drive the retargeted clip slice `moved` on `model` (`sim.drive.drive`) and return the
-    segment motions (`sim.animate.segment_motion`). With `ground`, the clip is first put on the
+    segment motions (`sim.app.animate.segment_motion`). With `ground`, the clip is first put on the
     floor (`sim.grounding.ground_motion`: a vertical shift per frame)."""
-    from sim.animate import segment_motion
+    from sim.app.animate import segment_motion
     from sim.articulated import articulated_from_fitted
     from sim.drive import drive
     from sim.grounding import ground_motion
@@ -198,7 +198,7 @@ def deform_clip(
     """
     import contextlib
 
-    from sim.animate import check_frame, write_state
+    from sim.app.animate import check_frame, write_state
     from sim.deformer import Deformer
 
     deformer = Deformer(model, params, device=device, anchors=anchors)
@@ -406,7 +406,7 @@ def prepare_clip(
     "tracked") over `frames` ('A:B' or (a, b); None: the whole clip without its rest frame),
     and anchor the skin once (`anchors`, default `model_anchors(model)`)."""
     from scenes.bvh import read_bvh
-    from sim.commands.runtime import quiet_warp
+    from sim.app.commands.runtime import quiet_warp
     from sim.retarget import retarget
 
     if mode not in ("kinematic", "tracked"):
@@ -441,8 +441,8 @@ def run_clip(
 
 
 def sweep(fit, motion, settings=None, *, output, **kwargs):
-    """A parameter sweep (`sim.sweep.run_sweep`): `settings` = {SimParams name: values};
-    returns a `sim.sweep.SweepResult` (rows, results_csv, results_json, plots, ...)."""
-    from sim.sweep import run_sweep
+    """A parameter sweep (`sim.app.sweep.run_sweep`): `settings` = {SimParams name: values};
+    returns a `sim.app.sweep.SweepResult` (rows, results_csv, results_json, plots, ...)."""
+    from sim.app.sweep import run_sweep
 
     return run_sweep(fit, motion, settings, output=output, **kwargs)

@@ -65,9 +65,9 @@ def parse_frames(text: str | None, start: float, end: float) -> list[int]:
 def run(args: argparse.Namespace) -> int:
     from exports.contact_sheet import contact_sheet, mp4_available, write_animation, write_png
     from exports.render import VIEWS, StageReader, render_stage_frames
-    from sim.commands.outputs import check_output
-    from sim.commands.progress import Progress
-    from sim.commands.runtime import quiet_warp
+    from sim.app.commands.outputs import check_output
+    from sim.app.commands.progress import Progress
+    from sim.app.commands.runtime import quiet_warp
 
     stage = Path(args.stage)
     if stage.suffix.lower() not in STAGE_SUFFIXES:

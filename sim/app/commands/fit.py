@@ -9,7 +9,7 @@ from pathlib import Path
 
 from scenes.atomic import write_text_atomic
 from scenes.errors import InputError
-from sim.commands.outputs import check_distinct, check_output
+from sim.app.commands.outputs import check_distinct, check_output
 
 
 def _write_json_atomically(path: Path, payload: dict) -> None:
@@ -32,7 +32,7 @@ def load_body(args: argparse.Namespace, report: list[str] | None = None):
 
 
 def output_paths(args: argparse.Namespace) -> dict[str, Path | None]:
-    """Every file `fit` will write, checked before any work (`sim.commands.outputs`):
+    """Every file `fit` will write, checked before any work (`sim.app.commands.outputs`):
     the model, its MJCF (NAME.xml), the fit picture (NAME.png) and the report."""
     inputs = {"--skin": args.skin, "--skeleton": args.skeleton}
     output = check_output(args.output, (".npz",), inputs, "-o")
@@ -57,9 +57,9 @@ def output_paths(args: argparse.Namespace) -> dict[str, Path | None]:
 
 def run(args: argparse.Namespace) -> int:
     from fitting.fit import STAGES, FitParams, fit_body
-    from sim.commands.progress import Progress
-    from sim.commands.runtime import quiet_warp
-    from sim.commands.settings import apply_settings, parse_assignments
+    from sim.app.commands.progress import Progress
+    from sim.app.commands.runtime import quiet_warp
+    from sim.app.commands.settings import apply_settings, parse_assignments
 
     paths = output_paths(args)
     output, mjcf, picture, report_path = paths.values()

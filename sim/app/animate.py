@@ -239,7 +239,7 @@ def animate(
     from exports.usd_static import StageStatic
     from exports.usd_writer import LAYERS, UsdAnimationWriter
     from scenes.bvh import read_bvh
-    from sim.api import drive_clip, resolve_frames
+    from sim.app.api import drive_clip, resolve_frames
     from sim.deformer import Deformer, SimParams
     from sim.grounding import FloorStats
     from sim.retarget import retarget

@@ -8,7 +8,7 @@ import sys
 import threading
 import time
 
-from sim.commands.runtime import check_terminated
+from sim.app.commands.runtime import check_terminated
 
 #: Seconds between progress lines when stderr is not a terminal.
 LOG_INTERVAL_S = 5.0

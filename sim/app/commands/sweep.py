@@ -1,5 +1,5 @@
 """`anatomorph sweep`: run the Cartesian product of `--set name=v1,v2,...` SimParams values on one
-fitted body and one clip, beside the LBS/DQS baselines (`sim.sweep`), and print a summary."""
+fitted body and one clip, beside the LBS/DQS baselines (`sim.app.sweep`), and print a summary."""
 
 from __future__ import annotations
 
@@ -15,10 +15,10 @@ def run(args: argparse.Namespace) -> int:
     """Arguments: body (built-in body name) or fit (a .fit.npz), motion, set (list of
     "name=v1,v2"), output (folder), workers, frames ("A:B"), mode, usd (bool), cluster
     (Dask scheduler address)."""
-    from sim.commands.outputs import check_output
-    from sim.commands.progress import Progress
-    from sim.commands.runtime import quiet_warp
-    from sim.sweep import parse_grid, run_sweep, summary_table
+    from sim.app.commands.outputs import check_output
+    from sim.app.commands.progress import Progress
+    from sim.app.commands.runtime import quiet_warp
+    from sim.app.sweep import parse_grid, run_sweep, summary_table
 
     body, fit = getattr(args, "body", None), getattr(args, "fit", None)
     if bool(body) == bool(fit):

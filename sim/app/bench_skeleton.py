@@ -8,7 +8,7 @@ millimetres and to Y up (faces +Z) or Z up (faces -Y), and written as an OBJ. It
 are the template's rig heads posed by forward kinematics. `anatomorph skeleton` / `fit
 --skin` then see only the OBJ.
 
-`python -m sim.bench_skeleton [OUT] [--no-fit] [--lbs-only]` prints the accuracy table of
+`python -m sim.app.bench_skeleton [OUT] [--no-fit] [--lbs-only]` prints the accuracy table of
 `CASES` (scans kept in OUT, default out/bench_skeleton) and the skinning comparison;
 `anatomorph bench skeleton` times `BENCH_CASE` against the targets.
 """

@@ -41,7 +41,7 @@ _pending: list[int] = []
 def check_terminated() -> None:
     """Raise `Terminated` again if a termination signal arrived and its exception was lost
     (C++ code that calls back into Python, such as usd-core's module loading, may swallow
-    it); long loops call this at each step (`sim.commands.progress`)."""
+    it); long loops call this at each step (`sim.app.commands.progress`)."""
     if _pending:
         raise Terminated(_pending[0])
 

@@ -10,17 +10,17 @@ import sys
 from pathlib import Path
 
 from scenes.errors import InputError
-from sim.commands.outputs import check_output
+from sim.app.commands.outputs import check_output
 
 
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from sim.commands.animate import CACHE_FOLDER, resolve_model
-    from sim.commands.runtime import quiet_warp
-    from sim.commands.settings import apply_settings, parse_assignments
+    from sim.app.commands.animate import CACHE_FOLDER, resolve_model
+    from sim.app.commands.runtime import quiet_warp
+    from sim.app.commands.settings import apply_settings, parse_assignments
+    from sim.app.rom import rom_table, run_rom, select_poses
     from sim.deformer import SimParams
-    from sim.rom import rom_table, run_rom, select_poses
 
     inputs = {"FIT_OR_BODY": args.model if str(args.model).endswith(".npz") else None}
     output = check_output(args.output, (".usdc", ".usda"), inputs, "-o")

@@ -1,4 +1,4 @@
-"""Make the README's pictures from the real demo: `python -m exports.readme_pictures`
+"""Make the README's pictures from the real demo: `python -m sim.app.readme_pictures`
 (or `make pictures`). Writes into exports/readme/:
 
 - fit.png: john's fitted model, front/side/back (skin translucent, muscles and bones);
@@ -28,9 +28,9 @@ def elbow_comparison(model, path: Path) -> Path:
     """LBS and anatomorph side by side at 120 deg elbow flexion (between the bones)."""
     from exports.contact_sheet import contact_sheet, write_png
     from exports.render import frame_camera, prepare_scene, render
+    from sim.app.rom import closeup_meshes
     from sim.baselines import flexion_axis, lbs_points, pose_joint_rotation, rest_flexion
     from sim.deformer import Deformer, SimParams
-    from sim.rom import closeup_meshes
 
     skeleton = model.skeleton
     joint = "LeftForeArm"
@@ -63,9 +63,9 @@ def main(argv: list[str] | None = None) -> int:
     from exports.contact_sheet import contact_sheet, write_png
     from exports.render import fit_picture, render_stage_frames
     from scenes.mocap import WALK
-    from sim.animate import animate
-    from sim.commands.animate import resolve_model
-    from sim.commands.runtime import quiet_warp
+    from sim.app.animate import animate
+    from sim.app.commands.animate import resolve_model
+    from sim.app.commands.runtime import quiet_warp
 
     quiet_warp()
     out = Path(args.out)
@@ -84,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     title = "john, CMU walk, opaque skin"
     write_png(out / "walk_opaque.png", contact_sheet(images, labels, 3, title=title))
     elbow_comparison(model, out / "elbow.png")
-    from sim.rom import run_rom, select_poses
+    from sim.app.rom import run_rom, select_poses
 
     closeups = {"hip_flexion_110": "hip", "knee_flexion_140": "knee"}
     closeups["shoulder_abduction_170"] = "shoulder"

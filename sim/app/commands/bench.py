@@ -14,11 +14,11 @@ a benchmark that raises is reported as an error in the table and the JSON, and t
 exits 1 (after running the other targets). Missing a target is not an error: timings depend on
 the machine, which the report describes.
 
-Contract for the benchmarks of other modules (`sim.bench_frame.bench_frame`,
-`sim.bench_usd.bench_usd`): `fn(model, params, n_frames) -> dict` with a `FittedModel`,
+Contract for the benchmarks of other modules (`sim.app.bench_frame.bench_frame`,
+`sim.app.bench_usd.bench_usd`): `fn(model, params, n_frames) -> dict` with a `FittedModel`,
 `params=None` meaning the default parameters, and timings as keys ending in `_ms_per_frame`
 (or `_ms`, `_s`) plus optional `targets_ms_per_frame` / `targets_ms` dicts keyed by the stem,
-the shape `sim.bench_drive.bench_drive` returns. It is called once to warm up, then `repeats`
+the shape `sim.app.bench_drive.bench_drive` returns. It is called once to warm up, then `repeats`
 times; each timing's median is reported.
 """
 
@@ -177,7 +177,7 @@ _DRIVE_LABELS = {
 
 def _bench_drive(ctx: BenchContext, _module) -> dict:
     """Targets: kinematic <= 0.2 ms/frame, tracked <= 5 ms/frame on the walk clip."""
-    from sim.bench_drive import bench_drive
+    from sim.app.bench_drive import bench_drive
 
     bench_drive(ctx.body, frames=DRIVE_WARM_FRAMES, repeats=1)
     report = bench_drive(ctx.body, frames=ctx.drive_frames, repeats=ctx.repeats)
@@ -310,19 +310,19 @@ BENCHMARKS: dict[str, Benchmark] = {
             "frame",
             "per-frame muscle and skin deformation (Warp)",
             functools.partial(_per_frame_bench, function="bench_frame"),
-            requires="sim.bench_frame",
+            requires="sim.app.bench_frame",
         ),
         Benchmark(
             "usd",
             "USD export of the animation",
             functools.partial(_per_frame_bench, function="bench_usd"),
-            requires="exports.bench_usd",
+            requires="sim.app.bench_usd",
         ),
         Benchmark(
             "skeleton",
             "a bare 50k-vertex scan: skeleton, digits and weights found, then fitted",
             _bench_skeleton,
-            requires="sim.bench_skeleton",
+            requires="sim.app.bench_skeleton",
         ),
     )
 }
@@ -508,7 +508,7 @@ def run(args: argparse.Namespace) -> int:
 
     Uses args.target, args.json, args.repeats, args.body and, when present, args.frames (a, b)
     for the drive clip. Returns 0, or 1 when a benchmark raised."""
-    from sim.commands.runtime import quiet_warp
+    from sim.app.commands.runtime import quiet_warp
 
     quiet_warp()
     target = getattr(args, "target", None) or "all"

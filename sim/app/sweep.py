@@ -4,7 +4,7 @@ run in worker processes (or on a Dask cluster), with the LBS/DQS baselines besid
 One sweep, `run_sweep(fit, motion, grid, output=OUT)`:
 
 1. **Plan.** `grid` maps SimParams names to lists of values (`parse_grid` reads the CLI's
-   `--set name=v1,v2`; each value is converted and validated by `sim.commands.settings`, so a
+   `--set name=v1,v2`; each value is converted and validated by `sim.app.commands.settings`, so a
    bad value stops the sweep before any work). Every run, and the two baselines, get a key: the
    first 16 hex digits of the SHA-256 of (method, the run's full SimParams, the fit file's
    SHA-256, the motion file's SHA-256, frames A:B, drive mode, anatomorph version).
@@ -25,7 +25,7 @@ One sweep, `run_sweep(fit, motion, grid, output=OUT)`:
    linear and dual quaternion). All runs are scored by `sim.metrics.run_metrics`.
 5. **Tables and plots.** OUT/results.csv and OUT/results.json (one row per run and per
    baseline: key, method, status, error, parameters, metrics, seconds) and OUT/plots/*.png
-   (`sim.plots`).
+   (`sim.app.plots`).
 
 Workers: `concurrent.futures.ProcessPoolExecutor` with the "spawn" start method (this process
 has Warp and MuJoCo loaded; forking a process with their threads is unsafe); `workers=1` runs in
@@ -71,7 +71,7 @@ from pathlib import Path
 import numpy as np
 
 from scenes.errors import InputError
-from sim.api import (
+from sim.app.api import (
     BASELINE_METHODS,
     DrivenClip,
     clip_layer_metrics,
@@ -103,11 +103,11 @@ MODES = ("kinematic", "tracked")
 def parse_grid(items: Sequence[str] | None) -> dict[str, list[str]]:
     """The CLI's `--set name=v1,v2,...` items as {name: [text values]} (in the order given).
 
-    The NAME=VALUE split is `sim.commands.settings.parse_assignments`'s; the value is then
+    The NAME=VALUE split is `sim.app.commands.settings.parse_assignments`'s; the value is then
     split at commas. InputError for an item without '=', an empty value list or a name given
     twice.
     """
-    from sim.commands.settings import parse_assignments
+    from sim.app.commands.settings import parse_assignments
 
     grid: dict[str, list[str]] = {}
     for item in items or ():
@@ -128,7 +128,7 @@ def expand_grid(base, grid: Mapping[str, Sequence]) -> tuple[dict[str, list], li
     Args:
         base: parameter dataclass with `validate()`; fields not in `grid` keep its values.
         grid: {field name: values}; a value is text (converted to the field's type as
-            `--set name=value` does, `sim.commands.settings.apply_settings`) or already of the
+            `--set name=value` does, `sim.app.commands.settings.apply_settings`) or already of the
             field's type. Repeated values are kept once.
 
     Returns:
@@ -141,7 +141,7 @@ def expand_grid(base, grid: Mapping[str, Sequence]) -> tuple[dict[str, list], li
     """
     import typing
 
-    from sim.commands.settings import apply_settings
+    from sim.app.commands.settings import apply_settings
 
     hints = typing.get_type_hints(type(base))
     varied: dict[str, list] = {}
@@ -282,8 +282,8 @@ def _slug(varied: Mapping) -> str:
 
 def _load_model(fit: str | os.PathLike, cache_dir: Path):
     """(model, fit file path): a .npz is loaded; a built-in body name is fitted once and
-    cached in CACHE (`sim.commands.animate.resolve_model`)."""
-    from sim.commands.animate import resolve_model
+    cached in CACHE (`sim.app.commands.animate.resolve_model`)."""
+    from sim.app.commands.animate import resolve_model
 
     spec = str(fit)
     if spec.endswith(".npz") and not Path(spec).is_file():
@@ -395,7 +395,7 @@ def load_context(context: RunContext) -> LoadedContext:
 
     from fitting.anchoring import Anchors
     from fitting.fitted_model import load_fitted_model
-    from sim.commands.runtime import quiet_warp
+    from sim.app.commands.runtime import quiet_warp
 
     quiet_warp()
     if context.fit_bytes is not None:
@@ -713,7 +713,7 @@ def run_sweep(
     result.rows = [records[s.key] for s in plan.runs]
     result.results_csv, result.results_json = write_tables(plan, result.rows)
     if plots:
-        from sim.plots import plot_sweep
+        from sim.app.plots import plot_sweep
 
         result.plots = plot_sweep(
             result.rows,
@@ -729,7 +729,7 @@ def run_sweep(
 
 
 def _make_context(plan: SweepPlan, model, moved, for_cluster: bool) -> RunContext:
-    from sim.commands.runtime import quiet_warp
+    from sim.app.commands.runtime import quiet_warp
 
     quiet_warp()
     clip = drive_clip(model, moved, plan.mode, first_frame=plan.frames[0])
@@ -791,7 +791,7 @@ def _run_local(
                 continue
             finished(spec, outcome)
     except BaseException:
-        # Ctrl-C, SIGTERM (sim.commands.runtime.Terminated), an error: the runs in flight
+        # Ctrl-C, SIGTERM (sim.app.commands.runtime.Terminated), an error: the runs in flight
         # are given up (their records were never written, so a re-run does them) and the
         # workers stopped now rather than left computing.
         _stop_workers(pool)
