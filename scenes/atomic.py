@@ -14,6 +14,7 @@ that no longer run, and untagged ones (`.NAME.XXXXXXXX.tmp`, older writers) not 
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import re
 import tempfile
@@ -27,10 +28,24 @@ STALE_UNTAGGED_S = 600.0
 _TEMP_SUFFIXES = (".tmp", ".tmp.usdc", ".tmp.usda", ".png", ".mp4")
 
 
+@functools.cache
 def _umask_mode() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return 0o666 & ~mask
+    """0666 less the process umask, read once without setting the umask: `os.umask` can only
+    read it by changing it, and a file that another thread (Dask, a writer) creates in between
+    would get the wrong permissions. Linux states it in /proc/self/status; elsewhere a probe
+    file created with 0666 shows what the kernel leaves of it."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return 0o666 & ~int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    with tempfile.TemporaryDirectory() as folder:
+        fd = os.open(os.path.join(folder, "probe"), os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666)
+        try:
+            return os.fstat(fd).st_mode & 0o777
+        finally:
+            os.close(fd)
 
 
 def _pid_alive(pid: int) -> bool:

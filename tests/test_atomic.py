@@ -16,6 +16,34 @@ def test_written_file_has_umask_permissions(tmp_path):
     assert path.read_text() == "hello"
 
 
+def test_permissions_are_found_without_setting_the_umask(monkeypatch, tmp_path):
+    """Reading the umask with `os.umask` sets it for a moment, which a file created by
+    another thread (Dask workers, writers) would get: the mode is found without it, by
+    /proc/self/status and by a probe file where that is missing."""
+    from scenes import atomic
+
+    mask = os.umask(0)
+    os.umask(mask)
+    expected = 0o666 & ~mask
+
+    def no_umask(_mask):
+        raise AssertionError("os.umask called")
+
+    monkeypatch.setattr(os, "umask", no_umask)
+    assert atomic._umask_mode.__wrapped__() == expected
+    real_read_text = atomic.Path.read_text
+
+    def no_proc(self, *args, **kwargs):
+        if str(self) == "/proc/self/status":
+            raise OSError("no /proc here")
+        return real_read_text(self, *args, **kwargs)
+
+    monkeypatch.setattr(atomic.Path, "read_text", no_proc)
+    assert atomic._umask_mode.__wrapped__() == expected
+    path = write_text_atomic(tmp_path / "b.txt", "x")
+    assert stat.S_IMODE(path.stat().st_mode) == expected
+
+
 def test_failure_keeps_the_previous_file_and_leaves_no_temporary(tmp_path):
     path = write_text_atomic(tmp_path / "a.txt", "old")
     with pytest.raises(RuntimeError), atomic_output(path) as tmp:
