@@ -35,8 +35,12 @@ test: $(STAMP)
 test-blender: $(STAMP) $(BLENDER_STAMP)
 	ANATOMORPH_BLENDER_PYTHON=$(BLENDER_VENV)/bin/python $(BIN)/python -m pytest -q tests/test_blender.py
 
+# The README's pictures, written into PICTURES (default: the README's own folder).
+PICTURES ?= exports/readme
+
 pictures: $(STAMP)
-	$(BIN)/python -m sim.app.readme_pictures
+	@echo "README pictures -> $(PICTURES)/"
+	$(BIN)/python -m sim.app.readme_pictures --out $(PICTURES)
 
 bench: $(STAMP)
 	$(BIN)/anatomorph bench all --json out/bench.json

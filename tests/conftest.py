@@ -1,19 +1,47 @@
-"""Shared fixtures: one fit of the built-in body john per test session, for the tests of
-command-line behaviour that need a fitted model but not a particular one."""
+"""Shared fixtures: the session's own cache folder (`ANATOMORPH_CACHE`), and the built-in body
+john fitted once per test session with the default parameters, for every test that needs a
+fitted model but not a particular one."""
 
+import os
+import shutil
 import signal
 
 import pytest
 
+from sim.app.cache import CACHE_ENV
+
+
+@pytest.fixture(scope="session", autouse=True)
+def anatomorph_cache(tmp_path_factory):
+    """The cache folder of this session, for the tests and the commands they start: the user's
+    cache is neither read nor written, and a built-in body is fitted at most once."""
+    folder = tmp_path_factory.mktemp("anatomorph_cache")
+    saved = os.environ.get(CACHE_ENV)
+    os.environ[CACHE_ENV] = str(folder)
+    yield folder
+    if saved is None:
+        os.environ.pop(CACHE_ENV, None)
+    else:
+        os.environ[CACHE_ENV] = saved
+
 
 @pytest.fixture(scope="session")
-def john_fit(tmp_path_factory):
-    """Path of john fitted with the default parameters (written once per session)."""
-    from fitting.fit import fit_body
-    from scenes.body import builtin_body
+def john_model(anatomorph_cache):
+    """john's `FittedModel` with the default parameters, fitted once per session and cached
+    where `anatomorph animate john` and `load_fit("john")` find it."""
+    from sim.app.models import load_fit
+
+    return load_fit("john")
+
+
+@pytest.fixture(scope="session")
+def john_fit(john_model, tmp_path_factory):
+    """Path of a copy of john's session fit (a file of the test's own: the cache stays
+    untouched whatever a test does next to it)."""
+    from sim.app.models import cache_path
 
     path = tmp_path_factory.mktemp("john_fit") / "john.fit.npz"
-    fit_body(builtin_body("john")).save(path)
+    shutil.copyfile(cache_path("john"), path)
     return path
 
 

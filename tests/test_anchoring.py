@@ -22,14 +22,12 @@ from fitting.anchoring import (
     solve_trilinear,
     trilinear_eval,
 )
-from fitting.fit import fit_body
-from scenes.body import builtin_body
 from scenes.errors import InputError
 
 
 @pytest.fixture(scope="module")
-def model():
-    return fit_body(builtin_body("john"))
+def model(john_model):
+    return john_model
 
 
 @pytest.fixture(scope="module")

@@ -7,8 +7,6 @@ import sys
 import numpy as np
 import pytest
 
-from fitting.fit import fit_body
-from scenes.body import builtin_body
 from scenes.mocap import WALK
 from sim.app.animate import animate, segment_motion
 
@@ -16,10 +14,8 @@ FRAMES = "1:25"
 
 
 @pytest.fixture(scope="module")
-def john(tmp_path_factory):
-    model = fit_body(builtin_body("john"))
-    path = model.save(tmp_path_factory.mktemp("fit") / "john.fit.npz")
-    return model, path
+def john(john_model, john_fit):
+    return john_model, john_fit
 
 
 @pytest.fixture(scope="module")
@@ -220,7 +216,7 @@ def test_a_cached_fit_with_other_anchoring_defaults_is_refitted(john, tmp_path):
     import dataclasses
 
     from fitting.fit import FitParams, fit_params_json
-    from sim.app.commands.animate import cache_path, resolve_model
+    from sim.app.models import cache_path, resolve_model
 
     model, _ = john
     assert model.metadata["fit_params"] == fit_params_json(FitParams())
@@ -232,3 +228,22 @@ def test_a_cached_fit_with_other_anchoring_defaults_is_refitted(john, tmp_path):
     stale.save(cache_path("john", tmp_path))
     refit, how, _ = resolve_model("john", tmp_path)
     assert how == "fitted" and refit.metadata["fit_params"] == fit_params_json(FitParams())
+
+
+def test_a_cached_fit_made_by_other_package_versions_is_refitted(john, tmp_path):
+    """The versions stored in a cached fit must be today's: a fit made by another numpy (or
+    warp, mujoco, musclemimic-models, anatomorph) is fitted again, never reused."""
+    import dataclasses
+
+    from scenes.versions import package_versions
+    from sim.app.models import cache_path, resolve_model
+
+    model, _ = john
+    assert model.metadata["versions"] == package_versions()
+    older = model.metadata["versions"] | {"numpy": "1.0.0"}
+    stale = dataclasses.replace(model, metadata=model.metadata | {"versions": older})
+    stale.save(cache_path("john", tmp_path))
+    refit, how, path = resolve_model("john", tmp_path)
+    assert how == "fitted" and path == cache_path("john", tmp_path)
+    assert refit.metadata["versions"] == package_versions()
+    assert resolve_model("john", tmp_path)[1] == "cached"

@@ -26,17 +26,15 @@ pytestmark = pytest.mark.skipif(
 
 
 @pytest.fixture(scope="module")
-def demo(tmp_path_factory):
+def demo(tmp_path_factory, john_model):
     """The demo's stage (`anatomorph demo`: john, the whole CMU walk, kinematic) and what
     Blender made of it at the first, a middle and the last frame."""
-    from fitting.fit import fit_body
-    from scenes.body import builtin_body
     from scenes.mocap import WALK
     from sim.app.animate import animate
 
     folder = tmp_path_factory.mktemp("blender")
     stage = folder / "john_walk.usdc"
-    result = animate(fit_body(builtin_body("john")), WALK, stage)
+    result = animate(john_model, WALK, stage)
     first, last = result.first_frame, result.first_frame + result.frames - 1
     frames = [first, (first + last) // 2, last]
     probe = folder / "blender.npz"

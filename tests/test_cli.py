@@ -61,14 +61,19 @@ def test_bodies_lists_the_built_in_bodies():
     assert "13380" in result.stdout
 
 
-def test_demo_runs_end_to_end_and_writes_outputs(tmp_path):
+def test_demo_runs_end_to_end_and_writes_outputs(tmp_path, anatomorph_cache):
     result = _run("demo", "--out", str(tmp_path))
     assert result.returncode == 0, result.stderr
     assert "muscle samples inside skin         100.00 %" in result.stdout
     assert "animate (kinematic): 316 frames at 120 fps" in result.stdout
     assert "usdview" in result.stdout and "Blender" in result.stdout
-    (cached,) = (tmp_path / ".anatomorph-cache").glob("john-*.fit.npz")
-    assert cached.stat().st_size > 1_000_000
+    (cached,) = (anatomorph_cache / "fits").glob("john-*.fit.npz")  # the cache, not beside
+    assert cached.stat().st_size > 1_000_000 and f"-> {cached}" in result.stdout
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "john_fit.png",
+        "john_walk.png",
+        "john_walk.usdc",
+    ]
     assert (tmp_path / "john_walk.usdc").stat().st_size > 10_000_000
     assert (tmp_path / "john_walk.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert (tmp_path / "john_fit.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

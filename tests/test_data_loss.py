@@ -105,7 +105,9 @@ def test_output_onto_the_fit_or_a_foreign_file_is_refused(john_fit, capsys, tmp_
     assert list(tmp_path.glob("*.xml")) == []
 
 
-def test_animate_body_name_caches_apart_and_keeps_the_users_fit(john_fit, capsys, tmp_path):
+def test_animate_body_name_caches_apart_and_keeps_the_users_fit(
+    john_fit, capsys, tmp_path, anatomorph_cache
+):
     # the user's own fit, under the name the old cache used
     mine = tmp_path / "john.fit.npz"
     shutil.copyfile(john_fit, mine)
@@ -116,10 +118,11 @@ def test_animate_body_name_caches_apart_and_keeps_the_users_fit(john_fit, capsys
     assert code == 0, err
     assert f"{mine} is left untouched" in err
     assert mine.read_bytes() == before and mine.stat().st_mtime == 1_000_000_000
-    (cached,) = (tmp_path / ".anatomorph-cache").glob("john-*.fit.npz")
+    (cached,) = (anatomorph_cache / "fits").glob("john-*.fit.npz")
     code, _out, err = run_cli(capsys, "animate", "john", "--motion", WALK, "-o", stage, *SHORT)
-    assert code == 0 and "(cached:" in err
-    assert list((tmp_path / ".anatomorph-cache").iterdir()) == [cached]
+    assert code == 0 and f"(cached: {cached})" in err
+    assert list((anatomorph_cache / "fits").glob("john-*")) == [cached]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["john.fit.npz", "walk.usdc"]
     assert mine.read_bytes() == before
 
 

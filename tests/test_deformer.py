@@ -24,7 +24,6 @@ import warp as wp
 
 from fitting.anchoring import compute_anchors, evaluate_anchors
 from fitting.criteria import muscle_meshes
-from fitting.fit import fit_body
 from scenes.body import builtin_body
 from scenes.errors import InputError
 from sim.app.bench_frame import bench_frame, lbs_skin
@@ -42,8 +41,8 @@ def body():
 
 
 @pytest.fixture(scope="module")
-def model(body):
-    return fit_body(body)
+def model(john_model):
+    return john_model
 
 
 @pytest.fixture(scope="module")

@@ -6,8 +6,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fitting.fit import fit_body
-from scenes.body import builtin_body
 from scenes.bvh import read_bvh
 from scenes.bvh_convert import STYLES, convert_clip
 from scenes.mocap import WALK
@@ -20,8 +18,8 @@ BELOW, ABOVE = 0.005, 0.01
 
 
 @pytest.fixture(scope="module")
-def model():
-    return fit_body(builtin_body("john"))
+def model(john_model):
+    return john_model
 
 
 @pytest.fixture(scope="module")

@@ -120,23 +120,22 @@ def test_walk_layers_ours_against_lbs(john_walk_run):
 
 
 @pytest.fixture(scope="module")
-def john_walk_run():
+def john_walk_run(john_model):
     from scenes.mocap import WALK
-    from sim.app.api import load_fit, prepare_clip
+    from sim.app.api import prepare_clip
 
-    model = load_fit("john", cache_dir="out/test-cache")
+    model = john_model
     clip = prepare_clip(model, WALK, frames="1:41")
     return clip.run(keep_points=False).metrics, clip.baseline("lbs", keep_points=False).metrics
 
 
-def test_pressing_keeps_the_muscles_under_the_skin_of_a_bent_knee():
+def test_pressing_keeps_the_muscles_under_the_skin_of_a_bent_knee(john_model):
     """Knee at 140 degrees: the pressed muscles stay inside the anatomorph skin; without the
     press the same skin lets more of them through."""
-    from sim.app.api import load_fit
     from sim.app.rom import pose_motion, select_poses
     from sim.deformer import Deformer, SimParams
 
-    model = load_fit("john", cache_dir="out/test-cache")
+    model = john_model
     rot, trans = pose_motion(model.skeleton, select_poses("knee_flexion_140")[0])
     pressed = Deformer(model).step(rot, trans)
     loose = Deformer(model, SimParams(press_muscles=False)).step(rot, trans)

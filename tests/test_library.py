@@ -8,8 +8,6 @@ import sys
 
 import pytest
 
-from fitting.fit import fit_body
-from scenes.body import builtin_body
 from scenes.mocap import WALK
 from sim.app.library import clip_paths, run_library, stage_key
 
@@ -25,8 +23,8 @@ def _cut(src, start: int, count: int) -> str:
 
 
 @pytest.fixture(scope="module")
-def fit_path(tmp_path_factory):
-    return fit_body(builtin_body("john")).save(tmp_path_factory.mktemp("fit") / "john.fit.npz")
+def fit_path(john_fit):
+    return john_fit
 
 
 @pytest.fixture(scope="module")

@@ -40,8 +40,6 @@ from exports.render import (
 )
 from exports.usd_static import StageStatic
 from exports.usd_writer import UsdAnimationWriter
-from fitting.fit import fit_body
-from scenes.body import builtin_body
 from scenes.errors import InputError
 from sim.app.commands import preview
 
@@ -137,8 +135,8 @@ def sphere_scene():
 
 
 @pytest.fixture(scope="module")
-def model():
-    return fit_body(builtin_body("john"))
+def model(john_model):
+    return john_model
 
 
 @pytest.fixture(scope="module")

@@ -8,10 +8,8 @@ from sim.app.rom import ROM_POSES, pose_motion, run_rom, select_poses
 
 
 @pytest.fixture(scope="module")
-def model():
-    from sim.app.api import load_fit
-
-    return load_fit("john", cache_dir="out/test-cache")
+def model(john_model):
+    return john_model
 
 
 def _bone(skeleton, name, rot):

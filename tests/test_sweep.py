@@ -16,7 +16,6 @@ import itertools
 import json
 import math
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -26,11 +25,8 @@ import time
 import numpy as np
 import pytest
 
-from fitting.fit import fit_body
-from scenes.body import builtin_body
 from scenes.errors import InputError
 from scenes.mocap import WALK
-from sim.app.commands.animate import cache_path
 from sim.app.sweep import expand_grid, parse_grid, read_record, run_key, run_sweep
 from sim.deformer import SimParams
 
@@ -47,10 +43,8 @@ KILL_TIMEOUT = 120.0
 
 
 @pytest.fixture(scope="module")
-def fit_path(tmp_path_factory):
-    path = tmp_path_factory.mktemp("fit") / "john.fit.npz"
-    fit_body(builtin_body("john")).save(path)
-    return path
+def fit_path(john_fit):
+    return john_fit
 
 
 def _run_files(out):
@@ -189,11 +183,8 @@ def test_cli_command_on_a_finished_sweep(resumed, fit_path, capsys):
     assert any(line.startswith("LBS ") for line in lines)
     assert any(line.startswith("DQS ") for line in lines)
     assert any(line.startswith("edge_stiffness=10, iterations=20") for line in lines)
-    # --body john finds its fit cached in OUT/cache (as a first `--body john` sweep leaves it):
-    # the same fit file hash, so the same keys and nothing to compute.
-    cache = result.plan.output / "cache"
-    cache.mkdir(exist_ok=True)
-    shutil.copyfile(fit_path, cache_path("john", cache))
+    # --body john finds its fit in the cache (fit_path is a copy of it): the same fit file
+    # hash, so the same keys and nothing to compute.
     assert command.run(_namespace(body="john", set=sets, output=str(result.plan.output))) == 0
     assert "0 computed, 8 already done, 0 failed" in capsys.readouterr().out
     with pytest.raises(InputError, match="exactly one"):

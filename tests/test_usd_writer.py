@@ -17,8 +17,6 @@ from scipy.spatial.transform import Rotation
 from exports.usd_static import StageStatic, muscle_group_color, vertex_normals
 from exports.usd_validate import validate_stage
 from exports.usd_writer import UsdAnimationWriter, anatomorph_version
-from fitting.fit import fit_body
-from scenes.body import builtin_body
 from scenes.errors import InputError
 from scenes.inside import signed_distance
 
@@ -86,8 +84,8 @@ def write(path, static, frames, **kw):
 
 
 @pytest.fixture(scope="module")
-def model():
-    return fit_body(builtin_body("john"))
+def model(john_model):
+    return john_model
 
 
 @pytest.fixture(scope="module")

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from scenes.errors import InputError
+from scenes.versions import anatomorph_version
 from sim.layer_metrics import baseline_muscles, layer_rows, measure_layers
 
 
@@ -275,7 +276,7 @@ def animate(
     static = StageStatic.from_fitted(model, rest_rotations=driven.rest_rotations)
     lap("setup")
     info = {
-        "anatomorph": _version(),
+        "anatomorph": anatomorph_version(),
         "motion": str(motion_path),
         "frames": f"{a}:{b}",
         "clip_fps": whole.fps,
@@ -354,12 +355,3 @@ def layer_comparison(model, driven, rows, skins, muscles, device: str = "cpu") -
         base = [skinner.skin(rot[r], trans[r]) for r in rows]
         out[name] = measure_layers(model, base, plain, rot, trans, rows, first, device)
     return out
-
-
-def _version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("anatomorph")
-    except PackageNotFoundError:
-        return "unknown"

@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from scenes.errors import InputError
+from sim.app.models import resolve_model
 from sim.deformer import SimParams
 
 __all__ = [
@@ -64,27 +65,12 @@ BASELINE_METHODS = {"lbs": "linear", "dqs": "dual_quaternion"}
 
 def load_fit(fit: str | os.PathLike, cache_dir: str | os.PathLike | None = None):
     """A `FittedModel`: a .fit.npz file is loaded; a built-in body name (`anatomorph bodies`)
-    is fitted with default parameters, and cached in CACHE_DIR when `cache_dir` is given
-    (`sim.app.commands.animate.resolve_model`)."""
-    from fitting.fit import fit_body
-    from fitting.fitted_model import load_fitted_model
-    from scenes.body import BUILTIN_BODIES, builtin_body
-
+    is fitted with default parameters once and cached (in `cache_dir`, default the fit cache
+    of `sim.app.cache`; `sim.app.models.resolve_model`)."""
     spec = str(fit)
-    if spec.endswith(".npz"):
-        if not Path(spec).is_file():
-            raise InputError(f"{spec}: no such fitted model file")
-        return load_fitted_model(spec)
-    if cache_dir is not None:
-        from sim.app.commands.animate import resolve_model
-
-        return resolve_model(spec, Path(cache_dir))[0]
-    if spec not in BUILTIN_BODIES:
-        raise InputError(
-            f"{spec!r} is neither a fitted model (.npz) nor a built-in body "
-            f"({', '.join(BUILTIN_BODIES)})"
-        )
-    return fit_body(builtin_body(spec))
+    if spec.endswith(".npz") and not Path(spec).is_file():
+        raise InputError(f"{spec}: no such fitted model file")
+    return resolve_model(spec, None if cache_dir is None else Path(cache_dir))[0]
 
 
 def resolve_frames(motion, frames: str | tuple[int, int] | None) -> tuple[int, int]:

@@ -123,7 +123,8 @@ def bench_usd(
     (`sim.app.commands.bench`).
 
     Args:
-        model: a `FittedModel` or a path to one; None: fit the built-in `john` (~10 s, untimed).
+        model: a `FittedModel` or a path to one; None: the built-in `john` (fitted once and
+            cached, untimed).
         params: the simulation parameters (`sim.deformer.SimParams` or a dict), only recorded in
             the stage's metadata: the writer's cost does not depend on them.
         n_frames: frames of the main run.
@@ -150,10 +151,9 @@ def bench_usd(
     if not (isinstance(n_frames, int) and n_frames >= 1):
         raise ValueError(f"n_frames must be an integer >= 1, got {n_frames!r}")
     if model is None:
-        from fitting.fit import fit_body
-        from scenes.body import builtin_body
+        from sim.app.models import load_fit
 
-        model = fit_body(builtin_body("john"))
+        model = load_fit("john")
     elif isinstance(model, str | os.PathLike):
         from fitting.fitted_model import load_fitted_model
 

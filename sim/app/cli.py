@@ -143,7 +143,7 @@ def build_parser() -> argparse.ArgumentParser:
             "skeleton, drive the MuJoCo body (kinematic playback or mocap-tracking physics), "
             "deform muscles and skin with Warp every frame, and stream the result to a USD "
             "stage. Given a built-in body name instead of a .fit.npz, the body is fitted first "
-            "and the fit cached next to the output."
+            "and the fit cached (see the README, Caches)."
         ),
     )
     p.add_argument("model", metavar="FIT_OR_BODY", help="a .fit.npz file or a built-in body name")
@@ -328,7 +328,7 @@ def build_parser() -> argparse.ArgumentParser:
         ),
     )
     source = p.add_mutually_exclusive_group(required=True)
-    source.add_argument("--body", help="a built-in body (fitted once, cached in OUT)")
+    source.add_argument("--body", help="a built-in body (fitted once and cached)")
     source.add_argument("--fit", help="a fitted model (.fit.npz)")
     p.add_argument("--motion", required=True, help="the BVH clip")
     p.add_argument(

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from scenes.errors import InputError
+from scenes.versions import anatomorph_version
 
 #: customLayerData["anatomorph"] key holding a stage's library key.
 KEY_FIELD = "library_key"
@@ -61,8 +62,6 @@ def _sha256(path: Path) -> str:
 
 def library_key(fit_path: Path, clip: Path, options: dict) -> str:
     """SHA-256 of what a clip's stage depends on (module docstring)."""
-    from sim.app.animate import _version
-
     mapping = options.get("mapping")
     blob = json.dumps(
         {
@@ -70,7 +69,7 @@ def library_key(fit_path: Path, clip: Path, options: dict) -> str:
             "clip": _sha256(clip),
             "mapping": _sha256(Path(mapping)) if mapping and Path(mapping).is_file() else None,
             "options": options,
-            "version": _version(),
+            "version": anatomorph_version(),
         },
         sort_keys=True,
         default=str,

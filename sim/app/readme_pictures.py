@@ -1,5 +1,7 @@
-"""Make the README's pictures from the real demo: `python -m sim.app.readme_pictures`
-(or `make pictures`). Writes into exports/readme/:
+"""Make the README's pictures from the real demo: `python -m sim.app.readme_pictures --out DIR`
+(default a folder in the system's temporary directory, never the source tree; `make pictures`
+writes the README's own, exports/readme/). The intermediate stages go to a temporary folder
+that is removed afterwards. Writes into DIR:
 
 - fit.png: john's fitted model, front/side/back (skin translucent, muscles and bones);
 - walk.png: contact sheet of the CMU walk played on john (the demo's stage);
@@ -17,11 +19,13 @@ from __future__ import annotations
 
 import argparse
 import shutil
+import tempfile
 from pathlib import Path
 
 import numpy as np
 
-OUT = Path(__file__).parent / "readme"
+#: Where the pictures go without --out.
+OUT = Path(tempfile.gettempdir()) / "anatomorph-readme-pictures"
 
 
 def elbow_comparison(model, path: Path) -> Path:
@@ -57,21 +61,30 @@ def elbow_comparison(model, path: Path) -> Path:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", default=str(OUT), help="folder for the pictures")
+    parser.add_argument("--out", default=str(OUT), help=f"folder for the pictures (default {OUT})")
     parser.add_argument("--sweep", help="a sweep output folder whose plots to copy")
     args = parser.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="anatomorph-readme-") as work:
+        make_pictures(out, Path(work), args.sweep)
+    print(f"wrote pictures to {out}")
+    return 0
+
+
+def make_pictures(out: Path, work: Path, sweep: str | None = None) -> None:
+    """Write the pictures listed in the module docstring into `out`; the stages they are
+    rendered from go to `work`."""
     from exports.contact_sheet import contact_sheet, write_png
     from exports.render import fit_picture, render_stage_frames
     from scenes.mocap import WALK
     from sim.app.animate import animate
-    from sim.app.commands.animate import resolve_model
     from sim.app.commands.runtime import quiet_warp
+    from sim.app.models import load_fit
+    from sim.app.rom import run_rom, select_poses
 
     quiet_warp()
-    out = Path(args.out)
-    work = Path("out/readme")
-    work.mkdir(parents=True, exist_ok=True)
-    model, _, _ = resolve_model("john", work)
+    model = load_fit("john")
     fit_picture(model, out / "fit.png")
     stage = work / "john_walk.usdc"
     result = animate(model, WALK, stage)
@@ -84,7 +97,6 @@ def main(argv: list[str] | None = None) -> int:
     title = "john, CMU walk, opaque skin"
     write_png(out / "walk_opaque.png", contact_sheet(images, labels, 3, title=title))
     elbow_comparison(model, out / "elbow.png")
-    from sim.app.rom import run_rom, select_poses
 
     closeups = {"hip_flexion_110": "hip", "knee_flexion_140": "knee"}
     closeups["shoulder_abduction_170"] = "shoulder"
@@ -93,12 +105,10 @@ def main(argv: list[str] | None = None) -> int:
     )
     for path in rom.pictures:
         shutil.copyfile(path, out / f"rom_{closeups[Path(path).stem]}.png")
-    if args.sweep:
-        plots = sorted(Path(args.sweep, "plots").glob("strain_rms-vs-edge_stiffness.png"))
+    if sweep:
+        plots = sorted(Path(sweep, "plots").glob("strain_rms-vs-edge_stiffness.png"))
         if plots:
             shutil.copyfile(plots[0], out / "sweep.png")
-    print(f"wrote pictures to {out}")
-    return 0
 
 
 if __name__ == "__main__":

@@ -68,9 +68,9 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
 from scenes.errors import InputError
+from scenes.json_ready import json_ready
+from scenes.versions import anatomorph_version
 from sim.app.api import (
     BASELINE_METHODS,
     DrivenClip,
@@ -82,6 +82,7 @@ from sim.app.api import (
     resolve_frames,
     skin_clip,
 )
+from sim.app.models import resolve_model
 from sim.layer_metrics import layer_rows
 
 #: Name and version of the run records and results.json.
@@ -180,16 +181,6 @@ def file_sha256(path: str | os.PathLike) -> str:
     return digest.hexdigest()
 
 
-def anatomorph_version() -> str:
-    """The installed anatomorph version, or "unknown"."""
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("anatomorph")
-    except PackageNotFoundError:
-        return "unknown"
-
-
 def run_key(
     method: str,
     params: Mapping | None,
@@ -280,11 +271,9 @@ def _slug(varied: Mapping) -> str:
     return re.sub(r"[^A-Za-z0-9.+-]+", "_", text)[:80]
 
 
-def _load_model(fit: str | os.PathLike, cache_dir: Path):
+def _load_model(fit: str | os.PathLike, cache_dir: Path | None):
     """(model, fit file path): a .npz is loaded; a built-in body name is fitted once and
-    cached in CACHE (`sim.app.commands.animate.resolve_model`)."""
-    from sim.app.commands.animate import resolve_model
-
+    cached (`sim.app.models.resolve_model`; in `cache_dir` when given)."""
     spec = str(fit)
     if spec.endswith(".npz") and not Path(spec).is_file():
         raise InputError(f"{spec}: no such fitted model file")
@@ -322,8 +311,7 @@ def plan_sweep(
         raise InputError(f"{motion_path}: no such BVH file")
     base = (base_params or SimParams()).validate()
     varied, combos = expand_grid(base, grid or {})
-    cache = Path(cache_dir) if cache_dir is not None else output / "cache"
-    model, fit_path = _load_model(fit, cache)
+    model, fit_path = _load_model(fit, None if cache_dir is None else Path(cache_dir))
     whole = retarget(read_bvh(motion_path), model.skeleton)
     a, b = resolve_frames(whole, frames)
     fit_sha, motion_sha = file_sha256(fit_path), file_sha256(motion_path)
@@ -498,19 +486,6 @@ def _cluster_task(spec: RunSpec, context: RunContext) -> dict:
 # --- records ------------------------------------------------------------------------------------
 
 
-def _plain(value):
-    """JSON-ready copy: non-finite floats -> None, numpy scalars -> Python."""
-    if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_plain(v) for v in value]
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
-
-
 def make_record(plan: SweepPlan, spec: RunSpec, outcome: Mapping) -> dict:
     """The finished record of one run (what OUT/runs/KEY.json holds)."""
     return {
@@ -541,7 +516,7 @@ def make_record(plan: SweepPlan, spec: RunSpec, outcome: Mapping) -> dict:
 def write_record(path: Path, record: Mapping) -> None:
     from scenes.atomic import write_text_atomic
 
-    write_text_atomic(path, json.dumps(_plain(record), indent=1) + "\n")
+    write_text_atomic(path, json.dumps(json_ready(record), indent=1) + "\n")
 
 
 def read_record(path: Path, key: str) -> dict | None:
@@ -653,7 +628,7 @@ def run_sweep(
         usd: also write each run's USD stage to OUT/usd/.
         cluster: address of a Dask distributed scheduler ("tcp://host:8786"); `workers` is
             then ignored.
-        cache_dir: where fits of built-in bodies are cached (default OUT/cache).
+        cache_dir: where fits of built-in bodies are cached (default `sim.app.cache`).
         plots: write the PNG plots.
         progress: progress(done, total) over the runs to compute.
         on_record: called with each finished record right after its file is written.
@@ -950,7 +925,7 @@ def write_tables(plan: SweepPlan, rows: list[dict]) -> tuple[Path, Path]:
         "runs": [{k: v for k, v in row.items() if k != "traceback"} for row in rows],
     }
     json_path = write_text_atomic(
-        plan.output / "results.json", json.dumps(_plain(document), indent=1) + "\n"
+        plan.output / "results.json", json.dumps(json_ready(document), indent=1) + "\n"
     )
     return csv_path, json_path
 

@@ -1,5 +1,5 @@
 """`anatomorph animate`: play a BVH clip on a fitted model (or a built-in body, fitted first and
-cached next to the output) and write a USD stage."""
+cached, `sim.app.models`) and write a USD stage."""
 
 from __future__ import annotations
 
@@ -11,59 +11,7 @@ from pathlib import Path
 
 from scenes.errors import InputError
 from sim.app.commands.outputs import check_distinct, check_output
-
-#: Folder, beside a command's output, where fits of built-in bodies are cached.
-CACHE_FOLDER = ".anatomorph-cache"
-
-
-def cache_path(name: str, cache_dir: Path) -> Path:
-    """Where the default-parameter fit of the built-in body `name` is cached in `cache_dir`:
-    NAME-DIGEST.fit.npz, DIGEST from the fit parameters and the anatomorph version, so a cache
-    file is never replaced by a fit made with other parameters or another version."""
-    import hashlib
-    import json
-
-    from fitting.fit import FitParams, fit_params_json
-    from sim.app.sweep import anatomorph_version
-
-    text = json.dumps(
-        {"params": fit_params_json(FitParams()), "anatomorph": anatomorph_version()},
-        sort_keys=True,
-    )
-    return cache_dir / f"{name}-{hashlib.sha256(text.encode()).hexdigest()[:12]}.fit.npz"
-
-
-def resolve_model(spec: str, cache_dir: Path, progress=None):
-    """A FittedModel from a .npz path, or from a built-in body name (fitted with default
-    parameters and cached as `cache_path(NAME, cache_dir)`; an unreadable cache file is
-    refitted). Returns (model, how, path) with how in {"loaded", "cached", "fitted"} and path
-    the fit file."""
-    from fitting.fit import FitParams, fit_body, fit_params_json
-    from fitting.fitted_model import load_fitted_model
-    from fitting.npz_io import ContainerError
-    from scenes.body import BUILTIN_BODIES, builtin_body
-
-    if spec.endswith(".npz"):
-        return load_fitted_model(spec), "loaded", Path(spec)
-    if spec not in BUILTIN_BODIES:
-        raise InputError(
-            f"{spec!r} is neither a fitted model (.npz) nor a built-in body "
-            f"({', '.join(BUILTIN_BODIES)})"
-        )
-    cache = cache_path(spec, cache_dir)
-    wanted = fit_params_json(FitParams())
-    if cache.is_file():
-        try:
-            model = load_fitted_model(cache)
-            # A cache from before the skin's surface (quads, UVs) was kept is refitted.
-            fresh = model.surface is not None
-            if model.metadata.get("fit_params") == wanted and model.name == spec and fresh:
-                return model, "cached", cache
-        except ContainerError:
-            pass
-    model = fit_body(builtin_body(spec), FitParams(), progress=progress)
-    model.save(cache)
-    return model, "fitted", cache
+from sim.app.models import resolve_model
 
 
 def output_paths(args: argparse.Namespace) -> dict[str, Path | None]:
@@ -108,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
     quiet_warp()
     start = time.perf_counter()
     folder = output.parent if str(output.parent) else Path(".")
-    model, how, fit_path = resolve_model(args.model, folder / CACHE_FOLDER)
+    model, how, fit_path = resolve_model(args.model)
     if how != "loaded":
         beside = folder / f"{args.model}.fit.npz"
         note = f"built-in body {args.model} fitted with default parameters ({how}: {fit_path})"
@@ -218,7 +166,7 @@ def run_library_command(args: argparse.Namespace, motions: list[str]) -> int:
     quiet_warp()
     start = time.perf_counter()
     folder.mkdir(parents=True, exist_ok=True)
-    model, how, fit_path = resolve_model(args.model, folder / CACHE_FOLDER)
+    model, how, fit_path = resolve_model(args.model)
     where = f"cluster {args.cluster}" if args.cluster else f"{args.workers} worker(s)"
     print(f"{len(clips)} clips onto {model.name} ({how}) -> {folder}/, {where}")
     results = run_library(

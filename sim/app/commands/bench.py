@@ -41,6 +41,8 @@ from pathlib import Path
 
 from scenes.atomic import write_text_atomic
 from scenes.errors import InputError
+from scenes.json_ready import json_ready
+from scenes.versions import package_versions
 
 FORMAT = "anatomorph-bench"
 FORMAT_VERSION = 1
@@ -84,12 +86,11 @@ class BenchContext:
     fitted: object | None = field(default=None, repr=False)
 
     def fitted_model(self):
-        """The body's FittedModel with default FitParams (fitted once, not timed)."""
+        """The body's FittedModel with default FitParams (fitted once and cached, not timed)."""
         if self.fitted is None:
-            from fitting.fit import fit_body
-            from scenes.body import builtin_body
+            from sim.app.models import load_fit
 
-            self.fitted = fit_body(builtin_body(self.body))
+            self.fitted = load_fit(self.body)
         return self.fitted
 
 
@@ -354,7 +355,7 @@ def run_benchmark(bench: Benchmark, ctx: BenchContext) -> dict:
                 result["error"] = f"module {bench.requires} does not exist"
                 return result
         out = bench.run(ctx, module)
-        result["rows"], result["details"] = out["rows"], _plain(out.get("details", {}))
+        result["rows"], result["details"] = out["rows"], json_ready(out.get("details", {}))
         result["notes"] = list(out.get("notes", []))
     except Exception as exc:  # reported in the table; the other targets still run
         result["status"] = "error"
@@ -366,8 +367,6 @@ def run_benchmark(bench: Benchmark, ctx: BenchContext) -> dict:
 
 def machine_info() -> dict:
     """CPU model (/proc/cpuinfo), core counts, OS, Python and library versions."""
-    from importlib.metadata import PackageNotFoundError, version
-
     cpu = platform.processor() or platform.machine()
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -381,12 +380,7 @@ def machine_info() -> dict:
         usable = len(os.sched_getaffinity(0))
     except AttributeError:
         usable = os.cpu_count()
-    versions = {}
-    for dist in VERSIONED:
-        try:
-            versions[dist] = version(dist)
-        except PackageNotFoundError:
-            versions[dist] = None
+    versions = package_versions(VERSIONED)
     return {
         "cpu": cpu,
         "cores": os.cpu_count(),
@@ -481,25 +475,10 @@ def format_report(report: dict) -> str:
     return "\n".join(lines)
 
 
-def _plain(value):
-    """JSON-ready copy: numpy scalars/arrays to Python, tuples to lists, non-finite to None."""
-    if isinstance(value, dict):
-        return {str(k): _plain(x) for k, x in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(x) for x in value]
-    if hasattr(value, "tolist"):  # numpy array or scalar
-        return _plain(value.tolist())
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, Path):
-        return str(value)
-    return value
-
-
 def write_json(path: Path, report: dict) -> None:
     """Write `report` to `path` atomically (temporary file in the same folder, then rename)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    text = json.dumps(_plain(report), indent=1, allow_nan=False) + "\n"
+    text = json.dumps(json_ready(report), indent=1, allow_nan=False) + "\n"
     write_text_atomic(path, text)
 
 

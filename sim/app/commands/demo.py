@@ -19,10 +19,11 @@ def run(args: argparse.Namespace) -> int:
     from fitting.criteria import format_criteria_table
     from scenes.mocap import WALK
     from sim.app.animate import animate
-    from sim.app.commands.animate import CACHE_FOLDER, format_floor, layer_table, resolve_model
+    from sim.app.commands.animate import format_floor, layer_table
     from sim.app.commands.outputs import check_output
     from sim.app.commands.progress import Progress
     from sim.app.commands.runtime import quiet_warp
+    from sim.app.models import resolve_model
 
     out = Path(args.out)
     if out.exists() and not out.is_dir():
@@ -33,7 +34,7 @@ def run(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     print("anatomorph demo: john (MakeHuman) + CMU walk (subject 7, trial 1) -> USD", flush=True)
 
-    model, how, fit_path = resolve_model("john", out / CACHE_FOLDER)
+    model, how, fit_path = resolve_model("john")
     fit_s = time.perf_counter() - start
     print(f"\nfit: {how} ({fit_s:.1f} s) -> {fit_path}")
     for line in format_criteria_table(model.metadata["criteria"]).splitlines():

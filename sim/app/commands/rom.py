@@ -16,9 +16,9 @@ from sim.app.commands.outputs import check_output
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from sim.app.commands.animate import CACHE_FOLDER, resolve_model
     from sim.app.commands.runtime import quiet_warp
     from sim.app.commands.settings import apply_settings, parse_assignments
+    from sim.app.models import resolve_model
     from sim.app.rom import rom_table, run_rom, select_poses
     from sim.deformer import SimParams
 
@@ -36,8 +36,7 @@ def run(args: argparse.Namespace) -> int:
     if args.summary_json:
         check_output(args.summary_json, (".json",), inputs, "--summary-json")
     quiet_warp()
-    folder = output.parent if str(output.parent) else Path(".")
-    model, _, _ = resolve_model(args.model, folder / CACHE_FOLDER)
+    model, _, _ = resolve_model(args.model)
     bar = tqdm(desc="rom", unit="pose", file=sys.stderr, disable=None)
 
     def progress(done: int, total: int) -> None:
