@@ -28,9 +28,8 @@ STALE_UNTAGGED_S = 600.0
 _TEMP_SUFFIXES = (".tmp", ".tmp.usdc", ".tmp.usda", ".png", ".mp4")
 
 
-@functools.cache
-def _umask_mode() -> int:
-    """0666 less the process umask, read once without setting the umask: `os.umask` can only
+def new_file_mode() -> int:
+    """0666 less the process umask, found without setting the umask: `os.umask` can only
     read it by changing it, and a file that another thread (Dask, a writer) creates in between
     would get the wrong permissions. Linux states it in /proc/self/status; elsewhere a probe
     file created with 0666 shows what the kernel leaves of it."""
@@ -46,6 +45,10 @@ def _umask_mode() -> int:
             return os.fstat(fd).st_mode & 0o777
         finally:
             os.close(fd)
+
+
+#: `new_file_mode()` of this process, found once (the umask is not expected to change).
+_file_mode = functools.cache(new_file_mode)
 
 
 def _pid_alive(pid: int) -> bool:
@@ -120,7 +123,7 @@ def new_temporary(path: str | os.PathLike, suffix: str = ".tmp") -> Path:
 def publish(tmp: str | os.PathLike, path: str | os.PathLike) -> Path:
     """Give the finished temporary file `tmp` the usual permissions and rename it onto
     `path`; returns `path`."""
-    os.chmod(tmp, _umask_mode())
+    os.chmod(tmp, _file_mode())
     os.replace(tmp, path)
     return Path(path)
 

@@ -537,6 +537,11 @@ def _with_exclusions(
     return dataclasses.replace(body, excluded_pairs=excluded)
 
 
+#: The body's physics step, s: MuJoCo's model default, and the longest step of the tracked drive
+#: (`sim.drive.TrackingParams.max_timestep`).
+TIMESTEP = 0.002
+
+
 def _build_spec(body: ArticulatedBody, margin: float = 0.0) -> mujoco.MjSpec:
     import mujoco
 
@@ -544,7 +549,7 @@ def _build_spec(body: ArticulatedBody, margin: float = 0.0) -> mujoco.MjSpec:
     spec.modelname = body.name
     spec.compiler.degree = False
     spec.compiler.inertiafromgeom = mujoco.mjtInertiaFromGeom.mjINERTIAFROMGEOM_FALSE
-    spec.option.timestep = 0.002
+    spec.option.timestep = TIMESTEP
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.worldbody.add_light(name="sun", pos=[0.0, 0.0, 4.0], dir=[0.0, 0.0, -1.0])
     spec.worldbody.add_geom(

@@ -23,6 +23,8 @@ import numpy as np
 from scenes.skeleton import Skeleton
 
 SKINNING_METHODS = ("linear", "dual_quaternion")
+#: The skinning baselines by their short names (tables, sweeps, the API) -> `SKINNING_METHODS`.
+BASELINES = {"lbs": "linear", "dqs": "dual_quaternion"}
 
 
 def _rest_and_weights(fitted_or_body) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -138,9 +140,14 @@ class UsdSkinner:
         return out
 
 
+def skinner_for(fitted_or_body, method: str = "linear") -> UsdSkinner:
+    """A `UsdSkinner` of the skin of a `scenes.body.Body` or a `FittedModel` with its `cmu_mb`
+    weights; `method` one of `SKINNING_METHODS` or a short name of `BASELINES`."""
+    return UsdSkinner(*_rest_and_weights(fitted_or_body), BASELINES.get(method, method))
+
+
 def _skin(fitted_or_body, rotations, translations, method: str) -> np.ndarray:
-    rest, indices, weights = _rest_and_weights(fitted_or_body)
-    skinner = UsdSkinner(rest, indices, weights, method)
+    skinner = skinner_for(fitted_or_body, method)
     rotations = np.asarray(rotations, dtype=np.float64)
     if rotations.ndim == 3:
         return skinner.skin(rotations, translations)

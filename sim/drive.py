@@ -39,13 +39,12 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from scenes.frames import quat_wxyz_to_xyzw, quat_xyzw_to_wxyz
-from sim.articulated import ArticulatedBody, matrices_to_quats_wxyz
+from sim.articulated import TIMESTEP, ArticulatedBody, matrices_to_quats_wxyz
+from sim.modes import MODES
 from sim.retarget import RetargetedMotion
 
 if TYPE_CHECKING:
     import mujoco
-
-MODES = ("kinematic", "tracked")
 
 
 class SimulationError(RuntimeError):
@@ -156,7 +155,7 @@ class TrackingParams:
         lead: sample the targets 2 x weld timeconst x dampratio^2 ahead to cancel weld lag.
     """
 
-    max_timestep: float = 0.002
+    max_timestep: float = TIMESTEP
     weld_timeconst_steps: float = 2.0
     weld_dampratio: float = 1.0
     weld_solimp: tuple[float, float, float, float, float] = (0.9, 0.95, 0.001, 0.5, 2.0)

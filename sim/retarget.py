@@ -250,6 +250,11 @@ class RetargetedMotion:
             object.__setattr__(self, "_positions", rel + self.root_positions[:, None, :])
         return self._positions
 
+    def replaced(self, **changes) -> RetargetedMotion:
+        """A copy with the given fields replaced (e.g. `root_positions`, `deltas`); the joint
+        positions are computed again from them."""
+        return dataclasses.replace(self, **changes, _positions=None)
+
     def slice(self, start: int, stop: int | None = None) -> RetargetedMotion:
         """Frames [start, stop) (negative indices count from the end); InputError if empty."""
         count = self.n_frames

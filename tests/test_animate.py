@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from scenes.mocap import WALK
-from sim.app.animate import animate, segment_motion
+from sim.app.animate import animate
+from sim.app.driven import segment_motion
 
 FRAMES = "1:25"
 

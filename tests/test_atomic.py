@@ -30,7 +30,7 @@ def test_permissions_are_found_without_setting_the_umask(monkeypatch, tmp_path):
         raise AssertionError("os.umask called")
 
     monkeypatch.setattr(os, "umask", no_umask)
-    assert atomic._umask_mode.__wrapped__() == expected
+    assert atomic.new_file_mode() == expected
     real_read_text = atomic.Path.read_text
 
     def no_proc(self, *args, **kwargs):
@@ -39,7 +39,7 @@ def test_permissions_are_found_without_setting_the_umask(monkeypatch, tmp_path):
         return real_read_text(self, *args, **kwargs)
 
     monkeypatch.setattr(atomic.Path, "read_text", no_proc)
-    assert atomic._umask_mode.__wrapped__() == expected
+    assert atomic.new_file_mode() == expected
     path = write_text_atomic(tmp_path / "b.txt", "x")
     assert stat.S_IMODE(path.stat().st_mode) == expected
 

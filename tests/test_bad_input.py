@@ -296,7 +296,7 @@ def test_progress_lines_when_stderr_is_not_a_terminal():
 
 
 def test_cluster_address_that_does_not_answer_fails_within_the_timeout():
-    from sim.app.sweep import probe_scheduler
+    from sim.app.sweep_run import probe_scheduler
 
     server = socket.socket()
     server.bind(("127.0.0.1", 0))

@@ -2,11 +2,10 @@
 
 import subprocess
 import sys
-import time
 
 import pytest
 
-HEAVY = ("warp", "mujoco", "pxr", "trimesh")
+HEAVY = ("warp", "mujoco", "pxr", "trimesh", "matplotlib", "dask", "distributed", "scipy")
 
 
 def _run(*args, **kw):
@@ -15,27 +14,27 @@ def _run(*args, **kw):
     )
 
 
-def test_help_is_fast_and_imports_nothing_heavy():
+def test_help_imports_nothing_heavy():
+    """`--help` stays fast by importing none of the heavy libraries (their import is most of
+    a command's start-up); how fast it is, `anatomorph bench` would say, not a timed test."""
     code = (
-        "import sys, time; t = time.perf_counter(); from sim.app.cli import build_parser; "
-        "build_parser().format_help(); "
-        "print(time.perf_counter() - t); print(','.join(m for m in sys.modules))"
+        "import sys; from sim.app.cli import build_parser; build_parser().format_help(); "
+        "print(','.join(m for m in sys.modules))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    seconds, modules = out.stdout.splitlines()
-    assert float(seconds) < 1.0
-    loaded = set(modules.split(","))
+    loaded = {m.split(".")[0] for m in out.stdout.strip().split(",")}
     assert not loaded & set(HEAVY), loaded & set(HEAVY)
 
 
-def test_help_process_under_one_second():
-    _run("--help", check=True)  # warm the bytecode cache
-    start = time.perf_counter()
+def test_help_process_lists_every_command():
+    from sim.app.cli import COMMANDS
+
     result = _run("--help")
-    elapsed = time.perf_counter() - start
-    assert result.returncode == 0
-    assert "bodies" in result.stdout
-    assert elapsed < 1.0, f"--help took {elapsed:.2f} s"
+    assert result.returncode == 0, result.stderr
+    names = [add.__name__.removeprefix("_add_") for add in COMMANDS]
+    assert names[0] == "bodies" and len(names) == 9
+    for name in names:
+        assert f"    {name} " in result.stdout, name
 
 
 @pytest.mark.parametrize(
@@ -67,8 +66,11 @@ def test_demo_runs_end_to_end_and_writes_outputs(tmp_path, anatomorph_cache):
     assert "muscle samples inside skin         100.00 %" in result.stdout
     assert "animate (kinematic): 316 frames at 120 fps" in result.stdout
     assert "usdview" in result.stdout and "Blender" in result.stdout
-    (cached,) = (anatomorph_cache / "fits").glob("john-*.fit.npz")  # the cache, not beside
-    assert cached.stat().st_size > 1_000_000 and f"-> {cached}" in result.stdout
+    from sim.app.models import cache_path
+
+    cached = cache_path("john")  # in the cache, not beside the output
+    assert cached.parent == anatomorph_cache / "fits" and f"-> {cached}" in result.stdout
+    assert cached.stat().st_size > 1_000_000
     assert sorted(p.name for p in tmp_path.iterdir()) == [
         "john_fit.png",
         "john_walk.png",

@@ -118,10 +118,12 @@ def test_animate_body_name_caches_apart_and_keeps_the_users_fit(
     assert code == 0, err
     assert f"{mine} is left untouched" in err
     assert mine.read_bytes() == before and mine.stat().st_mtime == 1_000_000_000
-    (cached,) = (anatomorph_cache / "fits").glob("john-*.fit.npz")
+    from sim.app.models import cache_path
+
+    cached = cache_path("john")
     code, _out, err = run_cli(capsys, "animate", "john", "--motion", WALK, "-o", stage, *SHORT)
     assert code == 0 and f"(cached: {cached})" in err
-    assert list((anatomorph_cache / "fits").glob("john-*")) == [cached]
+    assert cached.parent == anatomorph_cache / "fits" and cached.is_file()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["john.fit.npz", "walk.usdc"]
     assert mine.read_bytes() == before
 

@@ -188,7 +188,7 @@ def short_walk(walk_moved):
 def test_exploding_velocity_names_frame_and_segment(art, short_walk):
     root = short_walk.root_positions.copy()
     root[20:, 2] += 100.0  # the target jumps 100 m up at frame 20
-    jumped = dataclasses.replace(short_walk, root_positions=root, _positions=None)
+    jumped = short_walk.replaced(root_positions=root)
     with pytest.raises(SimulationExploded) as err:
         drive_tracked(art, jumped)
     # The targets lead by 2 weld time constants, so the jump shows while stepping to 19 or 20.
@@ -203,7 +203,7 @@ def test_exploding_velocity_names_frame_and_segment(art, short_walk):
 def test_nan_state_names_frame_and_segment(art, short_walk):
     root = short_walk.root_positions.copy()
     root[20:, 2] += 1e30
-    jumped = dataclasses.replace(short_walk, root_positions=root, _positions=None)
+    jumped = short_walk.replaced(root_positions=root)
     params = TrackingParams(max_speed=np.inf, max_angular_speed=np.inf)
     with pytest.raises(SimulationDiverged) as err:
         drive_tracked(art, jumped, params)
@@ -214,7 +214,7 @@ def test_nan_state_names_frame_and_segment(art, short_walk):
 def test_nan_target_names_frame_and_segment(art, short_walk):
     deltas = short_walk.deltas.copy()
     deltas[7, art.names.index("LeftForeArm")] = np.nan
-    broken = dataclasses.replace(short_walk, deltas=deltas, _positions=None)
+    broken = short_walk.replaced(deltas=deltas)
     with pytest.raises(SimulationError) as err:
         drive_tracked(art, broken)
     # Its children inherit the NaN position; the first bad segment in our order is reported.

@@ -254,7 +254,7 @@ OPTION_TEXT = st.text(max_size=12) | st.sampled_from(
     value=OPTION_TEXT,
 )
 def test_set_values(params, name_index, value):
-    from sim.app.commands.settings import apply_settings, settable_names
+    from sim.app.settings import apply_settings, settable_names
 
     names = settable_names(params)
     name = names[name_index % len(names)]
@@ -264,9 +264,9 @@ def test_set_values(params, name_index, value):
 @settings(max_examples=150, deadline=None, derandomize=True)
 @given(text=OPTION_TEXT | st.from_regex(r"-?\d{0,4}:?-?\d{0,4}:?-?\d{0,3}", fullmatch=True))
 def test_frames_values(text):
-    from sim.app.animate import parse_frames
     from sim.app.commands.preview import parse_frames as preview_frames
-    from sim.app.sweep import parse_grid
+    from sim.app.driven import parse_frames
+    from sim.app.sweep_plan import parse_grid
 
     _accepted_or_ours(lambda: parse_frames(text, 317))
     _accepted_or_ours(lambda: preview_frames(text, 1.0, 316.0))

@@ -4,7 +4,7 @@ import pytest
 
 from fitting.fit import FitParams
 from scenes.errors import InputError
-from sim.app.commands.settings import apply_settings, parse_assignments
+from sim.app.settings import apply_settings, parse_assignments
 
 
 def test_values_take_each_fields_type():

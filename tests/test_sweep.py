@@ -1,4 +1,4 @@
-"""Parameter sweeps (`sim.app.sweep`, `sim.app.plots`, `anatomorph sweep`, `sim.app.api`) on the
+"""Parameter sweeps (`sim.app.sweep_run`, `sim.app.plots`, `anatomorph sweep`, `sim.app.api`) on the
 built-in body john and the CMU walk: a 3 x 2 sweep on 60 frames killed midway and completed by a
 re-run, a run that diverges recorded while the sweep goes on, the same runs on a Dask
 LocalCluster, the Python API agreeing with the sweep's rows.
@@ -27,7 +27,8 @@ import pytest
 
 from scenes.errors import InputError
 from scenes.mocap import WALK
-from sim.app.sweep import expand_grid, parse_grid, read_record, run_key, run_sweep
+from sim.app.sweep_plan import expand_grid, parse_grid, run_key
+from sim.app.sweep_run import read_record, run_sweep
 from sim.deformer import SimParams
 
 STIFFNESS = (0.1, 1.0, 10.0)
@@ -58,7 +59,7 @@ def resumed(fit_path, tmp_path_factory):
     out = tmp_path_factory.mktemp("sweep")
     script = textwrap.dedent(
         f"""
-        from sim.app.sweep import run_sweep
+        from sim.app.sweep_run import run_sweep
         run_sweep({str(fit_path)!r}, {str(WALK)!r}, {GRID!r}, output={str(out)!r},
                   frames={FRAMES!r}, workers=2)
         """

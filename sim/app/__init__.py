@@ -17,15 +17,18 @@ _EXPORTS = {
     "load_fit": "sim.app.api",
     "prepare_clip": "sim.app.api",
     "run_clip": "sim.app.api",
-    "sweep": "sim.app.api",
+    "sweep": "sim.app.sweep_run",
     "Clip": "sim.app.api",
     "RunResult": "sim.app.api",
     "DrivenClip": "sim.app.api",
     "SimParams": "sim.deformer",
     "Deformer": "sim.deformer",
-    "run_sweep": "sim.app.sweep",
-    "SweepResult": "sim.app.sweep",
+    "run_sweep": "sim.app.sweep_run",
+    "SweepResult": "sim.app.sweep_run",
 }
+
+#: Names offered under another name in their module.
+_RENAMED = {"sweep": "run_sweep"}
 
 __all__ = sorted(_EXPORTS)
 
@@ -34,5 +37,5 @@ def __getattr__(name: str):
     if name in _EXPORTS:
         import importlib
 
-        return getattr(importlib.import_module(_EXPORTS[name]), name)
+        return getattr(importlib.import_module(_EXPORTS[name]), _RENAMED.get(name, name))
     raise AttributeError(f"module 'sim.app' has no attribute {name!r}")

@@ -17,7 +17,11 @@ import numpy as np
 
 from scenes.errors import InputError
 from scenes.versions import anatomorph_version
+from sim.app.driven import drive_clip, resolve_frames
+from sim.app.frame_loop import deformed_frames
+from sim.baselines import BASELINES, skinner_for
 from sim.layer_metrics import baseline_muscles, layer_rows, measure_layers
+from sim.modes import check_mode
 
 
 @dataclass
@@ -49,34 +53,6 @@ class AnimationResult:
         out = asdict(self)
         out["ms_per_frame"] = self.ms_per_frame
         return out
-
-
-def parse_frames(text: str | None, n_frames: int) -> tuple[int, int]:
-    """'A:B' (either side may be empty) -> (a, b) within a clip of `n_frames`; InputError
-    otherwise."""
-    if not text:
-        return 0, n_frames
-    a_text, sep, b_text = text.partition(":")
-    try:
-        a = int(a_text) if a_text.strip() else 0
-        b = int(b_text) if sep and b_text.strip() else (n_frames if sep else a + 1)
-    except ValueError:
-        raise InputError(f"--frames {text!r}: expected A:B with whole numbers") from None
-    check_frame_range(a, b, n_frames, f"--frames {text}")
-    return a, b
-
-
-def check_frame_range(a: int, b: int, n_frames: int, where: str) -> None:
-    """InputError unless 0 <= a < b <= n_frames, saying which way [a, b) is wrong."""
-    if a == b:
-        raise InputError(f"{where}: empty range (A:B takes frames A to B-1; B must exceed A)")
-    if a > b:
-        raise InputError(f"{where}: reversed range (A:B takes frames A to B-1; B must exceed A)")
-    if not (0 <= a and b <= n_frames):
-        raise InputError(
-            f"{where}: outside the clip, which has frames 0..{n_frames - 1} "
-            f"(A:B takes frames A to B-1)"
-        )
 
 
 #: The fastest the root may move between two frames, m/s (as the tracked drive's bound,
@@ -137,14 +113,6 @@ def mapping_warnings(moved, strict: bool = False) -> list[str]:
     return lines
 
 
-def segment_motion(transforms, rest_rotations: np.ndarray, rest_heads: np.ndarray):
-    """Rigid motion of every segment from its rest pose, from world body frames.
-
-    Returns rotations (F, J, 3, 3) and translations (F, J, 3) with p_world = R p_rest + t."""
-    m = transforms.skinning_matrices(rest_rotations, rest_heads)
-    return m[..., :3, :3], m[..., :3, 3]
-
-
 class _RunningMetrics:
     """Skin volume ratio to rest and RMS edge strain over the frames of a run (the cheap
     metrics of `sim.metrics`, accumulated frame by frame so nothing is kept)."""
@@ -175,38 +143,6 @@ class _RunningMetrics:
             "volume_max_abs_dev": float(np.max(self.deviations)),
             "strain_rms": float(np.sqrt(self.strain_sq / max(self.count, 1))),
         }
-
-
-def check_frame(state, frame: int, model) -> None:
-    """Raise `sim.drive.SimulationDiverged` naming the frame and the part (skin vertex or
-    muscle) if the deformed `state` holds a NaN or inf."""
-    for name, values, labels in (
-        ("skin", state.skin_points, None),
-        ("muscle slices", state.slice_axes, model.muscle_names),
-        ("muscle centres", state.slice_centres, model.muscle_names),
-    ):
-        bad = ~np.isfinite(values)
-        if bad.any():
-            from sim.drive import SimulationDiverged
-
-            where = np.argwhere(bad)[0]
-            part = (
-                f"{name} vertex {where[0]}" if labels is None else f"{name} of {labels[where[0]]}"
-            )
-            raise SimulationDiverged(f"frame {frame}: NaN or inf in the {part}", frame, part)
-
-
-def write_state(writer, static, frame: int, state) -> None:
-    """Write one `sim.deformer.DeformState` as USD frame `frame`: skin points, the muscle
-    surfaces (bulged and pressed under the skin), and each segment's bone transform."""
-    writer.write_frame(
-        frame,
-        state.skin_points,
-        muscle_points=state.muscle_points,
-        segment_xforms=static.segment_xforms_from_motion(
-            state.segment_rotations, state.segment_translations
-        ),
-    )
 
 
 def animate(
@@ -240,13 +176,11 @@ def animate(
     from exports.usd_static import StageStatic
     from exports.usd_writer import LAYERS, UsdAnimationWriter
     from scenes.bvh import read_bvh
-    from sim.app.api import drive_clip, resolve_frames
     from sim.deformer import Deformer, SimParams
     from sim.grounding import FloorStats
     from sim.retarget import retarget
 
-    if mode not in ("kinematic", "tracked"):
-        raise InputError(f"--mode {mode!r}: expected kinematic or tracked")
+    check_mode(mode)
     params = (sim_params or SimParams()).validate()
     seconds: dict[str, float] = {}
     clock = time.perf_counter()
@@ -302,18 +236,13 @@ def animate(
         normals=normals,
         layers=layers or LAYERS,
     ) as writer:
-        for i in range(count):
-            state = deformer.step(driven.rotations[i], driven.translations[i])
-            check_frame(state, first + i, model)
-            lap("deform")
+        for i, state, _ in deformed_frames(deformer, model, driven, writer, static, lap):
             running.add(state.skin_points)
             floor.add(state.skin_points, driven.support is None or bool(driven.support[i]))
             if i in rows:
                 layer_skins.append(state.skin_points)
                 muscles.append(state.muscle_points)
             lap("metrics")
-            write_state(writer, static, first + i, state)
-            lap("write")
             if progress:
                 progress(i + 1, count)
     lap("write")
@@ -341,8 +270,6 @@ def animate(
 def layer_comparison(model, driven, rows, skins, muscles, device: str = "cpu") -> dict:
     """`sim.layer_metrics` on the clip rows `rows` for ours (skins / muscles of those rows)
     and for usd-core LBS and DQS (the unpressed muscles against their skin)."""
-    from sim.baselines import UsdSkinner
-
     out = {}
     if len(rows) == 0:
         return out
@@ -350,8 +277,8 @@ def layer_comparison(model, driven, rows, skins, muscles, device: str = "cpu") -
     first = driven.first_frame
     out["anatomorph"] = measure_layers(model, skins, muscles, rot, trans, rows, first, device)
     plain = baseline_muscles(model, rot, trans, rows, device)
-    for name, method in (("lbs", "linear"), ("dqs", "dual_quaternion")):
-        skinner = UsdSkinner(model.skin_vertices, model.lbs_indices, model.lbs_weights, method)
+    for name in BASELINES:
+        skinner = skinner_for(model, name)
         base = [skinner.skin(rot[r], trans[r]) for r in rows]
         out[name] = measure_layers(model, base, plain, rot, trans, rows, first, device)
     return out

@@ -3,7 +3,7 @@
 
 Example::
 
-    from sim.app.api import SimParams, load_fit, prepare_clip, run_clip, sweep
+    from sim.app import SimParams, load_fit, prepare_clip, run_clip, sweep
 
     model = load_fit("john.fit.npz")        # or load_fit("john"): fit a built-in body
     result = run_clip(model, "walk.bvh", SimParams(edge_stiffness=1.0), frames="1:61")
@@ -31,14 +31,18 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
 from scenes.errors import InputError
+from sim.app.driven import DrivenClip, drive_clip, resolve_frames
+from sim.app.frame_loop import deformed_frames
 from sim.app.models import resolve_model
+from sim.baselines import BASELINES, skinner_for
 from sim.deformer import SimParams
+from sim.modes import check_mode
 
 __all__ = [
     "BASELINE_METHODS",
@@ -56,11 +60,10 @@ __all__ = [
     "resolve_frames",
     "run_clip",
     "skin_clip",
-    "sweep",
 ]
 
 #: Baseline names -> `sim.baselines` skinning methods (usd-core `UsdSkel.SkinPoints`).
-BASELINE_METHODS = {"lbs": "linear", "dqs": "dual_quaternion"}
+BASELINE_METHODS = BASELINES
 
 
 def load_fit(fit: str | os.PathLike, cache_dir: str | os.PathLike | None = None):
@@ -71,84 +74,6 @@ def load_fit(fit: str | os.PathLike, cache_dir: str | os.PathLike | None = None)
     if spec.endswith(".npz") and not Path(spec).is_file():
         raise InputError(f"{spec}: no such fitted model file")
     return resolve_model(spec, None if cache_dir is None else Path(cache_dir))[0]
-
-
-def resolve_frames(motion, frames: str | tuple[int, int] | None) -> tuple[int, int]:
-    """Clip frames [a, b) of a `sim.retarget.RetargetedMotion` as `sim.app.animate.animate` plays
-    them: 'A:B' text or a pair; None = the whole clip without its lead-in (frame 0 when it is
-    the file's reference T- or A-pose, `sim.retarget.choose_rest`)."""
-    from sim.app.animate import check_frame_range, parse_frames
-
-    n = motion.n_frames
-    if isinstance(frames, tuple | list):
-        a, b = int(frames[0]), int(frames[1])
-        check_frame_range(a, b, n, f"frames {a}:{b}")
-        return a, b
-    a, b = parse_frames(frames, n)
-    if frames is None and n > motion.lead_in:
-        a = motion.lead_in
-    return a, b
-
-
-@dataclass(frozen=True, eq=False)
-class DrivenClip:
-    """A clip driven once on a fitted model: what every run of a sweep deforms.
-
-    Attributes:
-        rotations: (F, J, 3, 3), translations: (F, J, 3) segment motions from rest (metres):
-            a rest point p of segment j is at R p + t.
-        rest_rotations: (J, 3, 3) the segments' rest body frames (for USD bone transforms).
-        first_frame: clip frame of row 0.  fps: frames per second.  mode: the drive mode.
-        grounding: what `sim.grounding.ground_motion` did (JSON-ready; empty when not grounded).
-        support: (F,) bool frames where a foot carries the body (None when not grounded).
-    """
-
-    rotations: np.ndarray
-    translations: np.ndarray
-    rest_rotations: np.ndarray
-    first_frame: int
-    fps: float
-    mode: str
-    grounding: dict = field(default_factory=dict)
-    support: np.ndarray | None = None
-
-    @property
-    def n_frames(self) -> int:
-        return len(self.rotations)
-
-
-def drive_clip(
-    model, moved, mode: str = "kinematic", first_frame: int = 0, ground: bool = True
-) -> DrivenClip:
-    """Drive the retargeted clip slice `moved` on `model` (`sim.drive.drive`) and return the
-    segment motions (`sim.app.animate.segment_motion`). With `ground`, the clip is first put on the
-    floor (`sim.grounding.ground_motion`: a vertical shift per frame)."""
-    from sim.app.animate import segment_motion
-    from sim.articulated import articulated_from_fitted
-    from sim.drive import drive
-    from sim.grounding import ground_motion
-
-    grounding, support = {}, None
-    if ground:
-        moved, grounding, support = ground_motion(
-            moved, model.skin_vertices, model.lbs_indices, model.lbs_weights
-        )
-    art = articulated_from_fitted(model)
-    transforms = drive(art, moved, mode=mode, first_frame=first_frame)
-    rot, trans = segment_motion(transforms, art.rest_rotations, model.joint_heads)
-    fps = float(moved.fps)
-    if abs(fps - round(fps)) < 0.01:
-        fps = float(round(fps))  # CMU files store 0.0083333 s, meaning 120 fps
-    return DrivenClip(
-        rotations=np.ascontiguousarray(rot, dtype=np.float64),
-        translations=np.ascontiguousarray(trans, dtype=np.float64),
-        rest_rotations=np.asarray(art.rest_rotations, dtype=np.float64),
-        first_frame=int(first_frame),
-        fps=fps,
-        mode=mode,
-        grounding=grounding,
-        support=support,
-    )
 
 
 def model_anchors(model, device: str = "cpu"):
@@ -184,7 +109,6 @@ def deform_clip(
     """
     import contextlib
 
-    from sim.app.animate import check_frame, write_state
     from sim.deformer import Deformer
 
     deformer = Deformer(model, params, device=device, anchors=anchors)
@@ -210,17 +134,12 @@ def deform_clip(
                     metadata=usd_metadata,
                 )
             )
-        for i in range(count):
-            start = time.perf_counter()
-            state = deformer.step(clip.rotations[i], clip.translations[i])
-            seconds[i] = time.perf_counter() - start
-            check_frame(state, clip.first_frame + i, model)
+        for i, state, step_seconds in deformed_frames(deformer, model, clip, writer, static):
+            seconds[i] = step_seconds
             points[i] = state.skin_points
             anchored[i] = state.anchored_points
             if i in wanted:
                 muscles[i] = state.muscle_points
-            if writer is not None:
-                write_state(writer, static, clip.first_frame + i, state)
     if muscle_rows is not None:
         return points, anchored, seconds, [muscles[int(r)] for r in muscle_rows]
     return points, anchored, seconds
@@ -230,13 +149,9 @@ def skin_clip(model, clip: DrivenClip, method: str = "lbs") -> tuple[np.ndarray,
     """The `clip` skinned by usd-core with the model's `cmu_mb` weights (`sim.baselines`):
     method "lbs" (linear) or "dqs" (dual quaternion). Returns points (F, V, 3) float64 (m) and
     the wall time of each frame (F,) in seconds."""
-    from sim.baselines import UsdSkinner
-
-    if method not in BASELINE_METHODS:
-        raise ValueError(f"method must be one of {', '.join(BASELINE_METHODS)}, got {method!r}")
-    skinner = UsdSkinner(
-        model.skin_vertices, model.lbs_indices, model.lbs_weights, BASELINE_METHODS[method]
-    )
+    if method not in BASELINES:
+        raise ValueError(f"method must be one of {', '.join(BASELINES)}, got {method!r}")
+    skinner = skinner_for(model, method)
     points = np.empty((clip.n_frames, len(model.skin_vertices), 3))
     seconds = np.empty(clip.n_frames)
     for i in range(clip.n_frames):
@@ -392,11 +307,10 @@ def prepare_clip(
     "tracked") over `frames` ('A:B' or (a, b); None: the whole clip without its rest frame),
     and anchor the skin once (`anchors`, default `model_anchors(model)`)."""
     from scenes.bvh import read_bvh
-    from sim.app.commands.runtime import quiet_warp
+    from sim.app.warp_init import quiet_warp
     from sim.retarget import retarget
 
-    if mode not in ("kinematic", "tracked"):
-        raise InputError(f"--mode {mode!r}: expected kinematic or tracked")
+    check_mode(mode)
     if not Path(motion_path).is_file():
         raise InputError(f"{motion_path}: no such BVH file")
     quiet_warp()
@@ -424,11 +338,3 @@ def run_clip(
         model, motion_path, frames=frames, mode=mode, anchors=anchors, device=device
     )
     return clip.run(params, keep_points=keep_points, usd=usd)
-
-
-def sweep(fit, motion, settings=None, *, output, **kwargs):
-    """A parameter sweep (`sim.app.sweep.run_sweep`): `settings` = {SimParams name: values};
-    returns a `sim.app.sweep.SweepResult` (rows, results_csv, results_json, plots, ...)."""
-    from sim.app.sweep import run_sweep
-
-    return run_sweep(fit, motion, settings, output=output, **kwargs)

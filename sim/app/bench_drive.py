@@ -13,10 +13,12 @@ import statistics
 import time
 from pathlib import Path
 
+from scenes.mocap import WALK
+
 #: Targets from the issue (ms per mocap frame on the reference machine).
 TARGET_MS_PER_FRAME = {"kinematic": 0.2, "tracked": 5.0}
 
-_DEFAULT_CLIP = Path(__file__).resolve().parent.parent / "scenes" / "mocap" / "cmu_07_01_walk.bvh"
+_DEFAULT_CLIP = WALK
 
 
 def bench_drive(

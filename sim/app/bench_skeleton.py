@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from scenes.mocap import WALK
+
 #: Surface noise of the generated scans, metres (standard deviation along the normal).
 NOISE_M = 0.001
 #: Joint groups of the report.
@@ -242,7 +244,7 @@ def bench_skeleton(folder: Path, cases=CASES, fit: bool = True, echo=None) -> li
 
 
 #: The clip and frames of the skinning comparison, and its target (strain ratio).
-LBS_CLIP = Path(__file__).resolve().parent.parent / "scenes" / "mocap" / "cmu_07_01_walk.bvh"
+LBS_CLIP = WALK
 LBS_FRAMES = (1, 121)
 TARGET_LBS_RATIO = 1.10
 

@@ -8,6 +8,7 @@ import sys
 from collections.abc import Callable, Sequence
 
 from scenes.errors import InputError
+from sim.modes import MODES
 
 
 def _command(name: str) -> Callable[[argparse.Namespace], int]:
@@ -44,7 +45,13 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="Run `anatomorph COMMAND --help` for the options of one command.",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for add in COMMANDS:
+        add(sub)
+    return parser
 
+
+def _add_bodies(sub) -> None:
+    """`anatomorph bodies` and its options."""
     p = sub.add_parser(
         "bodies",
         help="list the built-in bodies (height, mass estimate, vertex count)",
@@ -56,6 +63,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print machine-readable JSON instead")
     p.set_defaults(func=_command("bodies"))
 
+
+def _add_demo(sub) -> None:
+    """`anatomorph demo` and its options."""
     p = sub.add_parser(
         "demo",
         help="the built-in demo: john + the CMU walk, end to end, into out/demo/",
@@ -69,12 +79,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="out/demo", help="output folder (default: out/demo)")
     p.add_argument(
         "--mode",
-        choices=["kinematic", "tracked"],
+        choices=MODES,
         default="kinematic",
         help="drive mode (default: kinematic)",
     )
     p.set_defaults(func=_command("demo"))
 
+
+def _add_fit(sub) -> None:
+    """`anatomorph fit` and its options."""
     p = sub.add_parser(
         "fit",
         help="fit the generic bones and muscles inside a skin -> NAME.fit.npz (+ NAME.xml)",
@@ -117,6 +130,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=_command("fit"))
 
+
+def _add_skeleton(sub) -> None:
+    """`anatomorph skeleton` and its options."""
     p = sub.add_parser(
         "skeleton",
         help="find the joints, digit landmarks and weights of a bare scan -> skeleton JSON",
@@ -135,6 +151,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-picture", action="store_true", help="do not render the picture")
     p.set_defaults(func=_command("skeleton"))
 
+
+def _add_animate(sub) -> None:
+    """`anatomorph animate` and its options."""
     p = sub.add_parser(
         "animate",
         help="play a BVH clip on a fitted model and write USD",
@@ -143,7 +162,7 @@ def build_parser() -> argparse.ArgumentParser:
             "skeleton, drive the MuJoCo body (kinematic playback or mocap-tracking physics), "
             "deform muscles and skin with Warp every frame, and stream the result to a USD "
             "stage. Given a built-in body name instead of a .fit.npz, the body is fitted first "
-            "and the fit cached (see the README, Caches)."
+            "and the fit cached in ~/.cache/anatomorph/fits/ (or $ANATOMORPH_CACHE/fits/)."
         ),
     )
     p.add_argument("model", metavar="FIT_OR_BODY", help="a .fit.npz file or a built-in body name")
@@ -177,7 +196,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--mode",
-        choices=["kinematic", "tracked"],
+        choices=MODES,
         default="kinematic",
         help="kinematic: joint rotations played back; tracked: physics with floor contact "
         "following the clip through weld constraints (default: kinematic)",
@@ -196,6 +215,12 @@ def build_parser() -> argparse.ArgumentParser:
         "iterations (10), bulge_gain (1.0), damping (0.1), inertia (0.0), ...",
     )
     p.add_argument("--mapping", help="JSON joint-name map for BVHs with other joint names")
+    _animate_stage_options(p)
+    p.set_defaults(func=_command("animate"))
+
+
+def _animate_stage_options(p: argparse.ArgumentParser) -> None:
+    """`animate`'s options of the rest pose, the frame rate and what the stage holds."""
     p.add_argument(
         "--rest-frame",
         dest="rest_frame",
@@ -238,8 +263,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="also render a short animation of the result (GIF; MP4 if imageio-ffmpeg is "
         "installed and PATH ends in .mp4)",
     )
-    p.set_defaults(func=_command("animate"))
 
+
+def _add_rom(sub) -> None:
+    """`anatomorph rom` and its options."""
     p = sub.add_parser(
         "rom",
         help="range of motion: every major joint at its extremes, metrics and close-ups",
@@ -277,6 +304,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--summary-json", help="also write the per-pose metrics as JSON here")
     p.set_defaults(func=_command("rom"))
 
+
+def _add_preview(sub) -> None:
+    """`anatomorph preview` and its options."""
     p = sub.add_parser(
         "preview",
         help="render frames of a stage written by anatomorph to a contact sheet or GIF",
@@ -314,6 +344,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fps", type=float, help="animation speed (default: the clip's)")
     p.set_defaults(func=_command("preview"))
 
+
+def _add_sweep(sub) -> None:
+    """`anatomorph sweep` and its options."""
     p = sub.add_parser(
         "sweep",
         help="run a clip over a grid of simulation parameters; metrics, plots, LBS/DQS beside",
@@ -341,7 +374,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True, help="sweep folder")
     p.add_argument("--workers", type=int, help="worker processes (default: min(2, CPUs))")
     p.add_argument("--frames", metavar="A:B", help="clip frames A to B-1 (default: whole clip)")
-    p.add_argument("--mode", choices=["kinematic", "tracked"], default="kinematic")
+    p.add_argument("--mode", choices=MODES, default="kinematic")
     p.add_argument("--usd", action="store_true", help="also write a USD stage per run")
     p.add_argument(
         "--cluster",
@@ -351,6 +384,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=_command("sweep"))
 
+
+def _add_bench(sub) -> None:
+    """`anatomorph bench` and its options."""
     p = sub.add_parser(
         "bench",
         help="measure speed: drive, fit, frame, usd, skeleton (medians on this machine)",
@@ -366,7 +402,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--repeats", type=int, default=3, help="repeats per measurement (median)")
     p.add_argument("--body", default="john", help="built-in body to measure on (default: john)")
     p.set_defaults(func=_command("bench"))
-    return parser
+
+
+#: The subcommands in the order `--help` lists them.
+COMMANDS = (
+    _add_bodies,
+    _add_demo,
+    _add_fit,
+    _add_skeleton,
+    _add_animate,
+    _add_rom,
+    _add_preview,
+    _add_sweep,
+    _add_bench,
+)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -112,7 +112,7 @@ def animate_clip(job: dict) -> ClipResult:
     bad clip or numerical trouble, it reports them."""
     from fitting.fitted_model import load_fitted_model
     from sim.app.animate import animate
-    from sim.app.commands.runtime import quiet_warp
+    from sim.app.warp_init import quiet_warp
 
     clip, output = Path(job["clip"]), Path(job["output"])
     start = time.perf_counter()

@@ -79,9 +79,9 @@ def make_pictures(out: Path, work: Path, sweep: str | None = None) -> None:
     from exports.render import fit_picture, render_stage_frames
     from scenes.mocap import WALK
     from sim.app.animate import animate
-    from sim.app.commands.runtime import quiet_warp
     from sim.app.models import load_fit
     from sim.app.rom import run_rom, select_poses
+    from sim.app.warp_init import quiet_warp
 
     quiet_warp()
     model = load_fit("john")

@@ -311,9 +311,9 @@ def run_rom(
     from exports.contact_sheet import write_png
     from exports.usd_static import StageStatic
     from exports.usd_writer import UsdAnimationWriter
-    from sim.app.animate import check_frame, write_state
+    from sim.app.frame_loop import check_frame, write_state
     from sim.articulated import articulated_from_fitted
-    from sim.baselines import UsdSkinner
+    from sim.baselines import BASELINES, skinner_for
     from sim.deformer import Deformer, SimParams
     from sim.layer_metrics import layer_meter_for
     from sim.metrics import edge_strain
@@ -325,12 +325,7 @@ def run_rom(
     static = StageStatic.from_fitted(model, rest_rotations=art.rest_rotations)
     ours = Deformer(model, params, device=device, n_around=static.n_around)
     plain = Deformer(model, replace(params, press_muscles=False), n_around=static.n_around)
-    skinners = {
-        "lbs": UsdSkinner(model.skin_vertices, model.lbs_indices, model.lbs_weights, "linear"),
-        "dqs": UsdSkinner(
-            model.skin_vertices, model.lbs_indices, model.lbs_weights, "dual_quaternion"
-        ),
-    }
+    skinners = {name: skinner_for(model, name) for name in BASELINES}
     meters = {m: layer_meter_for(model, device, static.n_around) for m in ROM_METHODS}
     rest = np.asarray(model.skin_vertices, dtype=np.float64)
     info = {"rom_poses": [p.name for p in poses], "sim_params": asdict(params), "ramp": ramp}

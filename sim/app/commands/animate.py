@@ -40,8 +40,8 @@ def output_paths(args: argparse.Namespace) -> dict[str, Path | None]:
 def run(args: argparse.Namespace) -> int:
     from sim.app.animate import animate
     from sim.app.commands.progress import Progress
-    from sim.app.commands.runtime import quiet_warp
-    from sim.app.commands.settings import apply_settings, parse_assignments
+    from sim.app.settings import apply_settings, parse_assignments
+    from sim.app.warp_init import quiet_warp
     from sim.deformer import SimParams
 
     motions = [args.motion] if isinstance(args.motion, str) else list(args.motion)
@@ -138,9 +138,9 @@ def run(args: argparse.Namespace) -> int:
 
 def run_library_command(args: argparse.Namespace, motions: list[str]) -> int:
     """Several clips onto one fit (`sim.app.library`): one stage per clip in the folder -o."""
-    from sim.app.commands.runtime import quiet_warp
-    from sim.app.commands.settings import apply_settings, parse_assignments
     from sim.app.library import clip_paths, run_library
+    from sim.app.settings import apply_settings, parse_assignments
+    from sim.app.warp_init import quiet_warp
     from sim.deformer import SimParams
 
     folder = Path(args.output)

@@ -487,7 +487,7 @@ def run(args: argparse.Namespace) -> int:
 
     Uses args.target, args.json, args.repeats, args.body and, when present, args.frames (a, b)
     for the drive clip. Returns 0, or 1 when a benchmark raised."""
-    from sim.app.commands.runtime import quiet_warp
+    from sim.app.warp_init import quiet_warp
 
     quiet_warp()
     target = getattr(args, "target", None) or "all"

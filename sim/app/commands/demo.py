@@ -22,8 +22,8 @@ def run(args: argparse.Namespace) -> int:
     from sim.app.commands.animate import format_floor, layer_table
     from sim.app.commands.outputs import check_output
     from sim.app.commands.progress import Progress
-    from sim.app.commands.runtime import quiet_warp
     from sim.app.models import resolve_model
+    from sim.app.warp_init import quiet_warp
 
     out = Path(args.out)
     if out.exists() and not out.is_dir():

@@ -58,8 +58,8 @@ def output_paths(args: argparse.Namespace) -> dict[str, Path | None]:
 def run(args: argparse.Namespace) -> int:
     from fitting.fit import STAGES, FitParams, fit_body
     from sim.app.commands.progress import Progress
-    from sim.app.commands.runtime import quiet_warp
-    from sim.app.commands.settings import apply_settings, parse_assignments
+    from sim.app.settings import apply_settings, parse_assignments
+    from sim.app.warp_init import quiet_warp
 
     paths = output_paths(args)
     output, mjcf, picture, report_path = paths.values()

@@ -67,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
     from exports.render import VIEWS, StageReader, render_stage_frames
     from sim.app.commands.outputs import check_output
     from sim.app.commands.progress import Progress
-    from sim.app.commands.runtime import quiet_warp
+    from sim.app.warp_init import quiet_warp
 
     stage = Path(args.stage)
     if stage.suffix.lower() not in STAGE_SUFFIXES:

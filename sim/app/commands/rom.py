@@ -16,10 +16,10 @@ from sim.app.commands.outputs import check_output
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from sim.app.commands.runtime import quiet_warp
-    from sim.app.commands.settings import apply_settings, parse_assignments
     from sim.app.models import resolve_model
     from sim.app.rom import rom_table, run_rom, select_poses
+    from sim.app.settings import apply_settings, parse_assignments
+    from sim.app.warp_init import quiet_warp
     from sim.deformer import SimParams
 
     inputs = {"FIT_OR_BODY": args.model if str(args.model).endswith(".npz") else None}

@@ -27,7 +27,7 @@ def unturned(body, frame):
 
 def run(args: argparse.Namespace) -> int:
     from scenes.body import auto_rig_user_body, save_skeleton_json
-    from sim.app.commands.runtime import quiet_warp
+    from sim.app.warp_init import quiet_warp
 
     output = check_output(args.output, (".json",))
     quiet_warp()

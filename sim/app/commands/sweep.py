@@ -1,5 +1,6 @@
-"""`anatomorph sweep`: run the Cartesian product of `--set name=v1,v2,...` SimParams values on one
-fitted body and one clip, beside the LBS/DQS baselines (`sim.app.sweep`), and print a summary."""
+"""`anatomorph sweep`: run the Cartesian product of `--set name=v1,v2,...` SimParams values on
+one fitted body and one clip, beside the LBS/DQS baselines (`sim.app.sweep_run`), and print a
+summary."""
 
 from __future__ import annotations
 
@@ -17,8 +18,10 @@ def run(args: argparse.Namespace) -> int:
     (Dask scheduler address)."""
     from sim.app.commands.outputs import check_output
     from sim.app.commands.progress import Progress
-    from sim.app.commands.runtime import quiet_warp
-    from sim.app.sweep import parse_grid, run_sweep, summary_table
+    from sim.app.sweep_plan import parse_grid
+    from sim.app.sweep_run import run_sweep
+    from sim.app.sweep_tables import summary_table
+    from sim.app.warp_init import quiet_warp
 
     body, fit = getattr(args, "body", None), getattr(args, "fit", None)
     if bool(body) == bool(fit):

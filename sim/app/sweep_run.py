@@ -4,7 +4,7 @@ run in worker processes (or on a Dask cluster), with the LBS/DQS baselines besid
 One sweep, `run_sweep(fit, motion, grid, output=OUT)`:
 
 1. **Plan.** `grid` maps SimParams names to lists of values (`parse_grid` reads the CLI's
-   `--set name=v1,v2`; each value is converted and validated by `sim.app.commands.settings`, so a
+   `--set name=v1,v2`; each value is converted and validated by `sim.app.settings`, so a
    bad value stops the sweep before any work). Every run, and the two baselines, get a key: the
    first 16 hex digits of the SHA-256 of (method, the run's full SimParams, the fit file's
    SHA-256, the motion file's SHA-256, frames A:B, drive mode, anatomorph version).
@@ -50,299 +50,42 @@ CSV, null in the JSON.
 
 from __future__ import annotations
 
-import csv
-import dataclasses
 import hashlib
-import io
-import itertools
 import json
 import math
 import os
-import re
 import socket
 import threading
 import time
 import traceback
 import uuid
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from scenes.errors import InputError
 from scenes.json_ready import json_ready
-from scenes.versions import anatomorph_version
 from sim.app.api import (
-    BASELINE_METHODS,
-    DrivenClip,
     clip_layer_metrics,
     clip_metrics,
     deform_clip,
-    drive_clip,
     model_anchors,
-    resolve_frames,
     skin_clip,
 )
-from sim.app.models import resolve_model
+from sim.app.driven import DrivenClip, drive_clip
+from sim.app.sweep_plan import (
+    FORMAT_NAME,
+    FORMAT_VERSION,
+    KEY_LENGTH,
+    METHOD_OURS,
+    STATUS_FAILED,
+    STATUS_OK,
+    RunSpec,
+    SweepPlan,
+    plan_sweep,
+)
+from sim.app.sweep_tables import write_tables
 from sim.layer_metrics import layer_rows
-
-#: Name and version of the run records and results.json.
-FORMAT_NAME = "anatomorph-sweep"
-FORMAT_VERSION = 1
-#: Methods of a sweep's rows: ours, then the usd-core baselines.
-METHOD_OURS = "anatomorph"
-BASELINES = tuple(BASELINE_METHODS)
-STATUS_OK = "ok"
-STATUS_FAILED = "failed"
-#: Hex digits of a run key.
-KEY_LENGTH = 16
-MODES = ("kinematic", "tracked")
-
-
-# --- grid -------------------------------------------------------------------------------------
-
-
-def parse_grid(items: Sequence[str] | None) -> dict[str, list[str]]:
-    """The CLI's `--set name=v1,v2,...` items as {name: [text values]} (in the order given).
-
-    The NAME=VALUE split is `sim.app.commands.settings.parse_assignments`'s; the value is then
-    split at commas. InputError for an item without '=', an empty value list or a name given
-    twice.
-    """
-    from sim.app.commands.settings import parse_assignments
-
-    grid: dict[str, list[str]] = {}
-    for item in items or ():
-        ((name, text),) = parse_assignments([item]).items()
-        values = [v.strip() for v in text.split(",") if v.strip()]
-        if not values:
-            raise InputError(f"--set {item!r}: expected NAME=V1,V2,... with at least one value")
-        if name in grid:
-            raise InputError(f"--set {name}: given twice; list all its values in one --set")
-        grid[name] = values
-    return grid
-
-
-def expand_grid(base, grid: Mapping[str, Sequence]) -> tuple[dict[str, list], list]:
-    """Converted values and the Cartesian product of a grid over the dataclass `base`
-    (e.g. `SimParams()`).
-
-    Args:
-        base: parameter dataclass with `validate()`; fields not in `grid` keep its values.
-        grid: {field name: values}; a value is text (converted to the field's type as
-            `--set name=value` does, `sim.app.commands.settings.apply_settings`) or already of the
-            field's type. Repeated values are kept once.
-
-    Returns:
-        (varied, params): varied = {name: [typed values]} in the grid's order, params = the
-        validated dataclasses of every combination, the last name varying fastest.
-
-    Raises:
-        InputError: unknown name (the known ones listed), a value of the wrong type or out of
-            range (the field's `validate` message), a field that cannot be swept (dicts).
-    """
-    import typing
-
-    from sim.app.commands.settings import apply_settings
-
-    hints = typing.get_type_hints(type(base))
-    varied: dict[str, list] = {}
-    for name, values in grid.items():
-        kind = hints.get(name)
-        if kind is not None and typing.get_origin(kind) is dict:
-            raise InputError(f"--set {name}: a dictionary parameter cannot be swept")
-        typed: list = []
-        for value in values:
-            # Typed values go through their text too, so 1 and "1" give the same float 1.0
-            # (and the same run key).
-            text = value if isinstance(value, str) else str(value)
-            converted = getattr(apply_settings(base, {name: text}), name)
-            if converted not in typed:
-                typed.append(converted)
-        if not typed:
-            raise InputError(f"--set {name}: no values")
-        varied[name] = typed
-    names = list(varied)
-    params = [
-        dataclasses.replace(base, **dict(zip(names, combo, strict=True))).validate()
-        for combo in itertools.product(*(varied[n] for n in names))
-    ]
-    return varied, params
-
-
-# --- keys and hashes ----------------------------------------------------------------------------
-
-
-def file_sha256(path: str | os.PathLike) -> str:
-    """Hex SHA-256 of a file's bytes."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
-
-
-def run_key(
-    method: str,
-    params: Mapping | None,
-    fit_sha256: str,
-    motion_sha256: str,
-    frames: tuple[int, int],
-    mode: str,
-    version: str,
-) -> str:
-    """KEY_LENGTH hex digits of SHA-256 over the canonical JSON of everything a run's result
-    depends on (`params`: the full SimParams as a dict, None for a baseline)."""
-    text = json.dumps(
-        {
-            "method": method,
-            "params": None if params is None else dict(params),
-            "fit": fit_sha256,
-            "motion": motion_sha256,
-            "frames": [int(frames[0]), int(frames[1])],
-            "mode": mode,
-            "anatomorph": version,
-        },
-        sort_keys=True,
-        separators=(",", ":"),
-    )
-    return hashlib.sha256(text.encode()).hexdigest()[:KEY_LENGTH]
-
-
-# --- plan ---------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class RunSpec:
-    """One run of a sweep.
-
-    Attributes:
-        key: `run_key`.  method: METHOD_OURS or a BASELINES name ("lbs", "dqs").
-        varied: {name: value} of the varied parameters (empty for a baseline).
-        params: the full SimParams as a dict (None for a baseline).
-        usd: path of the run's USD stage to write, or None.
-    """
-
-    key: str
-    method: str
-    varied: dict
-    params: dict | None
-    usd: str | None = None
-
-    @property
-    def label(self) -> str:
-        if self.method != METHOD_OURS:
-            return self.method.upper()
-        return ", ".join(f"{k}={_fmt(v)}" for k, v in self.varied.items()) or "defaults"
-
-
-@dataclass(frozen=True)
-class SweepPlan:
-    """Everything about a sweep that is known before any run (see `plan_sweep`)."""
-
-    output: Path
-    fit_path: Path
-    fit_sha256: str
-    motion_path: Path
-    motion_sha256: str
-    frames: tuple[int, int]
-    mode: str
-    version: str
-    base_params: dict
-    varied: dict[str, list]
-    runs: tuple[RunSpec, ...]
-    model_name: str
-
-    @property
-    def frames_text(self) -> str:
-        return f"{self.frames[0]}:{self.frames[1]}"
-
-    def run_path(self, key: str) -> Path:
-        return self.output / "runs" / f"{key}.json"
-
-
-def _fmt(value) -> str:
-    if isinstance(value, float):
-        return f"{value:g}"
-    return str(value)
-
-
-def _slug(varied: Mapping) -> str:
-    text = "_".join(f"{k}-{_fmt(v)}" for k, v in varied.items()) or "defaults"
-    return re.sub(r"[^A-Za-z0-9.+-]+", "_", text)[:80]
-
-
-def _load_model(fit: str | os.PathLike, cache_dir: Path | None):
-    """(model, fit file path): a .npz is loaded; a built-in body name is fitted once and
-    cached (`sim.app.models.resolve_model`; in `cache_dir` when given)."""
-    spec = str(fit)
-    if spec.endswith(".npz") and not Path(spec).is_file():
-        raise InputError(f"{spec}: no such fitted model file")
-    model, _, path = resolve_model(spec, cache_dir)
-    return model, path
-
-
-def plan_sweep(
-    fit: str | os.PathLike,
-    motion: str | os.PathLike,
-    grid: Mapping[str, Sequence] | None,
-    *,
-    output: str | os.PathLike,
-    base_params=None,
-    frames: str | tuple[int, int] | None = None,
-    mode: str = "kinematic",
-    usd: bool = False,
-    cache_dir: str | os.PathLike | None = None,
-):
-    """The sweep's runs and keys. Returns (plan, model, retargeted clip slice).
-
-    Args: as `run_sweep`.
-    """
-    from scenes.bvh import read_bvh
-    from sim.deformer import SimParams
-    from sim.retarget import retarget
-
-    if mode not in MODES:
-        raise InputError(f"--mode {mode!r}: expected kinematic or tracked")
-    output = Path(output)
-    if output.exists() and not output.is_dir():
-        raise InputError(f"{output}: exists and is not a folder")
-    motion_path = Path(motion)
-    if not motion_path.is_file():
-        raise InputError(f"{motion_path}: no such BVH file")
-    base = (base_params or SimParams()).validate()
-    varied, combos = expand_grid(base, grid or {})
-    model, fit_path = _load_model(fit, None if cache_dir is None else Path(cache_dir))
-    whole = retarget(read_bvh(motion_path), model.skeleton)
-    a, b = resolve_frames(whole, frames)
-    fit_sha, motion_sha = file_sha256(fit_path), file_sha256(motion_path)
-    version = anatomorph_version()
-
-    def key(method, params):
-        return run_key(method, params, fit_sha, motion_sha, (a, b), mode, version)
-
-    runs = [RunSpec(key(name, None), name, {}, None) for name in BASELINES]
-    for params in combos:
-        p = dataclasses.asdict(params)
-        k = key(METHOD_OURS, p)
-        chosen = {n: p[n] for n in varied}
-        stage = str(output / "usd" / f"{_slug(chosen)}-{k}.usdc") if usd else None
-        runs.append(RunSpec(k, METHOD_OURS, chosen, p, stage))
-    plan = SweepPlan(
-        output=output,
-        fit_path=fit_path,
-        fit_sha256=fit_sha,
-        motion_path=motion_path,
-        motion_sha256=motion_sha,
-        frames=(a, b),
-        mode=mode,
-        version=version,
-        base_params=dataclasses.asdict(base),
-        varied=varied,
-        runs=tuple(runs),
-        model_name=model.name,
-    )
-    return plan, model, whole.slice(a, b)
-
 
 # --- one run ------------------------------------------------------------------------------------
 
@@ -383,7 +126,7 @@ def load_context(context: RunContext) -> LoadedContext:
 
     from fitting.anchoring import Anchors
     from fitting.fitted_model import load_fitted_model
-    from sim.app.commands.runtime import quiet_warp
+    from sim.app.warp_init import quiet_warp
 
     quiet_warp()
     if context.fit_bytes is not None:
@@ -704,7 +447,7 @@ def run_sweep(
 
 
 def _make_context(plan: SweepPlan, model, moved, for_cluster: bool) -> RunContext:
-    from sim.app.commands.runtime import quiet_warp
+    from sim.app.warp_init import quiet_warp
 
     quiet_warp()
     clip = drive_clip(model, moved, plan.mode, first_frame=plan.frames[0])
@@ -865,102 +608,3 @@ def _run_cluster(
     finally:
         client.close()
     return lost
-
-
-# --- tables -------------------------------------------------------------------------------------
-
-
-def metric_names(rows: Iterable[Mapping]) -> list[str]:
-    """Metric keys over all rows, in first-seen order."""
-    names: dict[str, None] = {}
-    for row in rows:
-        names.update(dict.fromkeys(row.get("metrics") or {}))
-    return list(names)
-
-
-def _csv_value(value) -> str:
-    if value is None:
-        return ""
-    if isinstance(value, float):
-        return repr(value) if math.isfinite(value) else ("nan" if math.isnan(value) else str(value))
-    return str(value)
-
-
-def write_tables(plan: SweepPlan, rows: list[dict]) -> tuple[Path, Path]:
-    """OUT/results.csv and OUT/results.json (atomic). CSV columns: key, method, label,
-    status, the varied parameters, the other SimParams fields, the metrics, seconds, usd,
-    error; baseline rows leave the parameters empty."""
-    from scenes.atomic import write_text_atomic
-
-    metrics = metric_names(rows)
-    varied = list(plan.varied)
-    others = [n for n in plan.base_params if n not in plan.varied]
-    header = ["key", "method", "label", "status", *varied, *others, *metrics, "seconds", "usd"]
-    header.append("error")
-    buf = io.StringIO()
-    writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(header)
-    for row in rows:
-        params = row.get("params") or {}
-        values = [row["key"], row["method"], row["label"], row["status"]]
-        values += [params.get(n) for n in varied + others]
-        values += [row["metrics"].get(m, math.nan) for m in metrics]
-        values += [row.get("seconds"), row.get("usd"), row.get("error")]
-        writer.writerow([_csv_value(v) for v in values])
-    csv_path = write_text_atomic(plan.output / "results.csv", buf.getvalue())
-    document = {
-        "format": FORMAT_NAME,
-        "format_version": FORMAT_VERSION,
-        "anatomorph": plan.version,
-        "model": plan.model_name,
-        "fit": str(plan.fit_path),
-        "fit_sha256": plan.fit_sha256,
-        "motion": str(plan.motion_path),
-        "motion_sha256": plan.motion_sha256,
-        "frames": plan.frames_text,
-        "mode": plan.mode,
-        "varied": plan.varied,
-        "base_params": plan.base_params,
-        "metrics": metrics,
-        "runs": [{k: v for k, v in row.items() if k != "traceback"} for row in rows],
-    }
-    json_path = write_text_atomic(
-        plan.output / "results.json", json.dumps(json_ready(document), indent=1) + "\n"
-    )
-    return csv_path, json_path
-
-
-def summary_table(rows: Sequence[Mapping], metrics: Sequence[str] | None = None) -> str:
-    """A plain-text table of the rows (label, status, a few metrics) for the terminal."""
-    metrics = list(
-        metrics
-        or (
-            "volume_max_abs_dev",
-            "strain_rms",
-            "flipped_fraction",
-            "jitter_ratio",
-            "muscle_outside_share_max",
-            "muscle_outside_max_m",
-            "bone_outside_excess_max_m",
-            "self_intersections_max",
-            "sharp_fold_share_max",
-            "frame_median_ms",
-        )
-    )
-    head = ["run", "status", *metrics]
-    lines = [head]
-    for row in rows:
-        cells = [row["label"], row["status"]]
-        for m in metrics:
-            v = row["metrics"].get(m, math.nan)
-            if isinstance(v, str):
-                cells.append(v)
-                continue
-            cells.append("-" if not math.isfinite(v) else f"{v:.4g}")
-        lines.append(cells)
-    widths = [max(len(line[i]) for line in lines) for i in range(len(head))]
-    text = ["  ".join(c.ljust(w) for c, w in zip(line, widths, strict=True)) for line in lines]
-    for row in rows:
-        if row["status"] != STATUS_OK:
-            text.append(f"{row['label']}: {row.get('error')}")
-    return "\n".join(text)
