@@ -44,6 +44,7 @@ One body per skeleton segment; segment i moves with joint i. Conventions:
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from dataclasses import dataclass
 from pathlib import Path
@@ -515,7 +516,6 @@ def _with_exclusions(
 ) -> ArticulatedBody:
     """Add the excluded contact pairs: tree neighbours, segments whose skin regions touch, and
     capsules touching at rest."""
-    import dataclasses
 
     import mujoco
 

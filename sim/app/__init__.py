@@ -13,6 +13,8 @@ The research API is re-exported here lazily (importing `sim.app` stays cheap):
 See `sim.app.api` for the whole API.
 """
 
+import importlib
+
 _EXPORTS = {
     "load_fit": "sim.app.api",
     "prepare_clip": "sim.app.api",
@@ -35,7 +37,5 @@ __all__ = sorted(_EXPORTS)
 
 def __getattr__(name: str):
     if name in _EXPORTS:
-        import importlib
-
         return getattr(importlib.import_module(_EXPORTS[name]), _RENAMED.get(name, name))
     raise AttributeError(f"module 'sim.app' has no attribute {name!r}")

@@ -15,13 +15,20 @@ from pathlib import Path
 
 import numpy as np
 
+from exports.usd_static import StageStatic
+from exports.usd_writer import LAYERS, UsdAnimationWriter
+from scenes.bvh import read_bvh
 from scenes.errors import InputError
 from scenes.versions import anatomorph_version
 from sim.app.driven import drive_clip, resolve_frames
 from sim.app.frame_loop import deformed_frames
 from sim.baselines import BASELINES, skinner_for
+from sim.deformer import Deformer, SimParams
+from sim.grounding import FloorStats
 from sim.layer_metrics import baseline_muscles, layer_rows, measure_layers
+from sim.metrics import mesh_volumes, unique_edges
 from sim.modes import check_mode
+from sim.retarget import RetargetError, retarget
 
 
 @dataclass
@@ -93,7 +100,6 @@ def mapping_warnings(moved, strict: bool = False) -> list[str]:
     """What the retargeting leaves out, one line each: BVH joints the name table does not
     know, and our segments that no BVH joint drives (they follow their parent rigidly).
     With `strict` these are errors (`sim.retarget.RetargetError`)."""
-    from sim.retarget import RetargetError
 
     names = moved.skeleton.names
     undriven = [names[j] for j in np.flatnonzero(np.asarray(moved.mapping.sources) < 0)]
@@ -118,7 +124,6 @@ class _RunningMetrics:
     metrics of `sim.metrics`, accumulated frame by frame so nothing is kept)."""
 
     def __init__(self, rest: np.ndarray, faces: np.ndarray) -> None:
-        from sim.metrics import mesh_volumes, unique_edges
 
         self._volume = mesh_volumes
         self.faces = faces
@@ -173,12 +178,6 @@ def animate(
     `normals`: None (viewers compute them), "static" or "per_frame" (see exports.usd_writer).
     BVH joints that map to nothing and segments nothing drives go to `warn(line)` (errors with
     `strict`); a clip whose root jumps impossibly raises `ImpossibleMotion`."""
-    from exports.usd_static import StageStatic
-    from exports.usd_writer import LAYERS, UsdAnimationWriter
-    from scenes.bvh import read_bvh
-    from sim.deformer import Deformer, SimParams
-    from sim.grounding import FloorStats
-    from sim.retarget import retarget
 
     check_mode(mode)
     params = (sim_params or SimParams()).validate()

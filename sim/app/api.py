@@ -29,6 +29,7 @@ Points are metres in the canonical frame (Z up, facing -Y); times are seconds.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 from dataclasses import asdict, dataclass
@@ -36,13 +37,21 @@ from pathlib import Path
 
 import numpy as np
 
+from exports.usd_static import StageStatic
+from exports.usd_writer import UsdAnimationWriter
+from fitting.anchoring import compute_anchors
+from scenes.bvh import read_bvh
 from scenes.errors import InputError
 from sim.app.driven import DrivenClip, drive_clip, resolve_frames
 from sim.app.frame_loop import deformed_frames
 from sim.app.models import resolve_model
+from sim.app.warp_init import quiet_warp
 from sim.baselines import BASELINES, skinner_for
-from sim.deformer import SimParams
+from sim.deformer import Deformer, SimParams
+from sim.layer_metrics import baseline_muscles, layer_rows, measure_layers
+from sim.metrics import run_metrics
 from sim.modes import check_mode
+from sim.retarget import retarget
 
 __all__ = [
     "BASELINE_METHODS",
@@ -79,7 +88,6 @@ def load_fit(fit: str | os.PathLike, cache_dir: str | os.PathLike | None = None)
 def model_anchors(model, device: str = "cpu"):
     """The model's skin anchors: `model.anchors` (stored in the fit file), or for a model
     without them `fitting.anchoring.compute_anchors(model)` (seconds)."""
-    from fitting.anchoring import compute_anchors
 
     carried = getattr(model, "anchors", None)
     return carried if carried is not None else compute_anchors(model, device=device)
@@ -107,9 +115,6 @@ def deform_clip(
         `sim.drive.SimulationDiverged` naming the clip frame. With `usd`, the frames are also
         written to that USD stage (nothing is left there on failure).
     """
-    import contextlib
-
-    from sim.deformer import Deformer
 
     deformer = Deformer(model, params, device=device, anchors=anchors)
     count, n_vertices = clip.n_frames, len(model.skin_vertices)
@@ -121,9 +126,6 @@ def deform_clip(
     with contextlib.ExitStack() as stack:
         writer = static = None
         if usd is not None:
-            from exports.usd_static import StageStatic
-            from exports.usd_writer import UsdAnimationWriter
-
             static = StageStatic.from_fitted(model, rest_rotations=clip.rest_rotations)
             writer = stack.enter_context(
                 UsdAnimationWriter(
@@ -164,7 +166,6 @@ def skin_clip(model, clip: DrivenClip, method: str = "lbs") -> tuple[np.ndarray,
 def clip_metrics(model, clip: DrivenClip, points, anchored=None, frame_seconds=None, device="cpu"):
     """`sim.metrics.run_metrics` of a clip's skin points (F, V, 3) on `model` (a dict of
     floats)."""
-    from sim.metrics import run_metrics
 
     return run_metrics(
         points,
@@ -186,7 +187,6 @@ def clip_layer_metrics(model, clip: DrivenClip, points, muscles=None, device="cp
     (F, V, 3) of the run, and `muscles` the muscle surface points of those frames (what
     `deform_clip(..., muscle_rows=...)` returns), or None for a skinning baseline (the
     unpressed muscles are measured against its skin)."""
-    from sim.layer_metrics import baseline_muscles, layer_rows, measure_layers
 
     rows = layer_rows(clip.n_frames)
     if muscles is None:
@@ -249,7 +249,6 @@ class Clip:
     ) -> RunResult:
         """Deform every frame with `params` (default SimParams()), optionally writing the USD
         stage `usd`, and score it. Raises `sim.drive.SimulationDiverged` on a NaN skin."""
-        from sim.layer_metrics import layer_rows
 
         params = (params or SimParams()).validate()
         rows = layer_rows(self.driven.n_frames)
@@ -306,9 +305,6 @@ def prepare_clip(
     """Read and retarget the BVH clip onto `model`, drive it once (`mode` "kinematic" or
     "tracked") over `frames` ('A:B' or (a, b); None: the whole clip without its rest frame),
     and anchor the skin once (`anchors`, default `model_anchors(model)`)."""
-    from scenes.bvh import read_bvh
-    from sim.app.warp_init import quiet_warp
-    from sim.retarget import retarget
 
     check_mode(mode)
     if not Path(motion_path).is_file():

@@ -13,7 +13,12 @@ import statistics
 import time
 from pathlib import Path
 
+from scenes.body import builtin_body
+from scenes.bvh import read_bvh
 from scenes.mocap import WALK
+from sim.articulated import articulated_from_body
+from sim.drive import drive_kinematic, drive_tracked
+from sim.retarget import retarget
 
 #: Targets from the issue (ms per mocap frame on the reference machine).
 TARGET_MS_PER_FRAME = {"kinematic": 0.2, "tracked": 5.0}
@@ -42,11 +47,6 @@ def bench_drive(
         ``retarget_ms_per_frame``, ``kinematic_ms_per_frame``, ``tracked_ms_per_frame``,
         ``tracked_substeps``, ``targets_ms_per_frame`` and ``meets_targets``.
     """
-    from scenes.body import builtin_body
-    from scenes.bvh import read_bvh
-    from sim.articulated import articulated_from_body
-    from sim.drive import drive_kinematic, drive_tracked
-    from sim.retarget import retarget
 
     if repeats < 1:
         raise ValueError(f"repeats must be >= 1, got {repeats}")

@@ -25,6 +25,8 @@ import time
 
 import numpy as np
 
+from sim.deformer import Deformer, SimParams, axis_angle_matrix, forward_kinematics
+
 #: Target: one frame (13,380 vertices, 416 x 5 slices, 10 iterations) <= 5 ms warm on one core,
 #: and at most 5x usd-core LBS on the same mesh.
 TARGET_STEP_MS = 5.0
@@ -37,7 +39,6 @@ def bench_poses(model, n_frames: int, seed: int = 5) -> tuple[np.ndarray, np.nda
     """(F, J, 3, 3) rotations and (F, J, 3) translations of F smooth synthetic poses: each
     joint turns about a fixed random axis by up to 0.4 rad (sinusoid, random phase), the root
     also translates a few centimetres."""
-    from sim.deformer import axis_angle_matrix, forward_kinematics
 
     rng = np.random.default_rng(seed)
     j_count = len(model.joint_names)
@@ -130,8 +131,6 @@ def bench_frame(model, params=None, n_frames: int = 60, device: str = "cpu") -> 
         (fraction of the summed stage medians), ``targets_ms_per_frame`` and ``meets_targets``.
     """
     from pxr import Gf, UsdSkel, Vt, Work
-
-    from sim.deformer import Deformer, SimParams
 
     if n_frames < 1:
         raise ValueError(f"n_frames must be >= 1, got {n_frames}")

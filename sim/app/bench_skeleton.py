@@ -15,13 +15,33 @@ are the template's rig heads posed by forward kinematics. `anatomorph skeleton` 
 
 from __future__ import annotations
 
+import statistics
+import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
+from fitting.fit import FitParams, fit_body
+from scenes import makehuman as mh
+from scenes.autorig import full_template, transfer_weights, vertex_normals
+from scenes.body import (
+    BUILTIN_BODIES,
+    UNITS_M,
+    auto_rig_user_body,
+    builtin_body,
+    edge_report,
+    nearest_bone_weights,
+)
+from scenes.bvh import read_bvh
 from scenes.mocap import WALK
+from scenes.scan_frame import heading_rotation
+from scenes.skeleton import JOINT_INDEX
+from scenes.template_pose import T_POSE_ANGLES, posed_heads, template_rig
+from sim.baselines import lbs_points, retargeted_to_segment_motion
+from sim.metrics import edge_strain
+from sim.retarget import retarget
 
 #: Surface noise of the generated scans, metres (standard deviation along the normal).
 NOISE_M = 0.001
@@ -88,8 +108,6 @@ def retessellate(
     import fast_simplification
     import trimesh
 
-    from scenes.body import edge_report
-
     v, f = np.array(vertices, dtype=np.float64), np.array(faces, dtype=np.int32)
     if topology == "remeshed":
         v, f = trimesh.remesh.subdivide_loop(v, f, iterations=1 if count < 4 * len(v) else 2)
@@ -118,12 +136,6 @@ def make_scan(
     """Write one case as an OBJ under `folder`, turned by `turn_deg` about the vertical;
     returns it with its true joints (in the file's axes, metres)."""
     import trimesh
-
-    from scenes import makehuman as mh
-    from scenes.autorig import full_template, vertex_normals
-    from scenes.body import BUILTIN_BODIES, UNITS_M
-    from scenes.scan_frame import heading_rotation
-    from scenes.template_pose import T_POSE_ANGLES, posed_heads, template_rig
 
     if body.startswith("random:"):
         macros = random_macros(int(body.split(":")[1]))
@@ -160,7 +172,6 @@ def joint_errors_cm(scan: Scan, found, frame) -> dict[str, np.ndarray]:
     """Per group, the joint errors (cm) of a found `Body` against the scan's truth; `frame`
     (the `ScanFrame` found) turns the found points back by its heading, into the truth's
     axes (the file's)."""
-    from scenes.skeleton import JOINT_INDEX
 
     heads = frame.axes_from_canonical(found.skeleton.heads)
     err = np.linalg.norm(heads - scan.heads, axis=1) * 100.0
@@ -178,7 +189,6 @@ def joint_errors_cm(scan: Scan, found, frame) -> dict[str, np.ndarray]:
 
 def run_case(scan: Scan, fit: bool = True) -> dict:
     """Rig (and fit) one scan; errors, bone vertices inside, seconds."""
-    from scenes.body import auto_rig_user_body
 
     t0 = time.perf_counter()
     body, report = auto_rig_user_body(scan.path)
@@ -189,8 +199,6 @@ def run_case(scan: Scan, fit: bool = True) -> dict:
     joints = np.concatenate([errs[g] for g in JOINT_GROUPS])
     row["mean_cm"], row["max_cm"] = float(joints.mean()), float(joints.max())
     if fit:
-        from fitting.fit import FitParams, fit_body
-
         t1 = time.perf_counter()
         model = fit_body(body, FitParams())
         row["fit_s"] = time.perf_counter() - t1
@@ -252,10 +260,6 @@ TARGET_LBS_RATIO = 1.10
 def lbs_strain(body, clip: Path = LBS_CLIP, frames: tuple[int, int] = LBS_FRAMES) -> float:
     """RMS edge strain of usd-core LBS with `body`'s own weights, the clip retargeted onto
     `body`'s own skeleton (`sim.metrics.edge_strain`, unitless)."""
-    from scenes.bvh import read_bvh
-    from sim.baselines import lbs_points, retargeted_to_segment_motion
-    from sim.metrics import edge_strain
-    from sim.retarget import retarget
 
     motion = retarget(read_bvh(clip), body.skeleton).slice(*frames)
     rotations, translations = retargeted_to_segment_motion(motion)
@@ -269,12 +273,6 @@ def lbs_comparison(folder: Path, body: str = "john", count: int = 5000) -> dict:
     those weights put on the same decimated mesh exactly (closest points of the true template
     surface: what a perfect transfer gives at that resolution) and against the nearest-bone
     fallback, all on the same clip. Ratios are to the built-in's own strain."""
-    from dataclasses import replace
-
-    from scenes import makehuman as mh
-    from scenes.autorig import full_template, transfer_weights
-    from scenes.body import BUILTIN_BODIES, auto_rig_user_body, builtin_body, nearest_bone_weights
-    from scenes.template_pose import template_rig
 
     scan = make_scan(folder, body, "A", "decimated", count, "cm", "Y")
     found, report = auto_rig_user_body(scan.path)
@@ -319,8 +317,6 @@ TARGET_MEAN_CM, TARGET_MAX_CM, TARGET_BONES_INSIDE = 1.5, 3.0, 98.0
 def bench_rows(repeats: int, row) -> dict:
     """`anatomorph bench skeleton`: `BENCH_CASE` written to a temporary folder, then rigged
     and fitted once untimed (warm) and `repeats` times; medians against the targets."""
-    import statistics
-    import tempfile
 
     with tempfile.TemporaryDirectory() as tmp:
         scan = make_scan(Path(tmp), *BENCH_CASE)

@@ -17,12 +17,18 @@ which shows what the periodic saves avoid.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+
+from exports.usd_static import DEFAULT_N_AROUND, StageStatic
+from exports.usd_writer import DEFAULT_FLUSH_BYTES, UsdAnimationWriter
+from fitting.fitted_model import load_fitted_model
+from sim.app.models import load_fit
 
 #: Target: seconds for the writer itself to write 1,000 frames.
 TARGET_SECONDS_PER_1000 = 3.0
@@ -64,7 +70,6 @@ def _frame(model, static, ends, pose: np.ndarray) -> dict:
 
 def _run(model, static, path: Path, n: int, fps: float, **writer_kw) -> dict:
     """Write n frames to `path`; the writer's seconds, size and memory growth."""
-    from exports.usd_writer import UsdAnimationWriter
 
     off = np.asarray(model.site_offsets)
     ends = (model.sites[off[:-1]], model.sites[off[1:] - 1])
@@ -143,20 +148,12 @@ def bench_usd(
         close_s, write_s, write_cpu_s (process CPU time: less sensitive to a busy machine),
         ms_per_frame, saves, mb, rss_growth_mb) and ``meets_target``.
     """
-    import dataclasses
-
-    from exports.usd_static import DEFAULT_N_AROUND, StageStatic
-    from exports.usd_writer import DEFAULT_FLUSH_BYTES
 
     if not (isinstance(n_frames, int) and n_frames >= 1):
         raise ValueError(f"n_frames must be an integer >= 1, got {n_frames!r}")
     if model is None:
-        from sim.app.models import load_fit
-
         model = load_fit("john")
     elif isinstance(model, str | os.PathLike):
-        from fitting.fitted_model import load_fitted_model
-
         model = load_fitted_model(model)
     if dataclasses.is_dataclass(params):
         params = dataclasses.asdict(params)

@@ -4,10 +4,13 @@ subcommand imports what it needs only when it runs."""
 from __future__ import annotations
 
 import argparse
+import importlib
+import re
 import sys
 from collections.abc import Callable, Sequence
 
 from scenes.errors import InputError
+from sim.app.commands.runtime import Terminated, raise_on_termination
 from sim.modes import MODES
 
 
@@ -15,7 +18,6 @@ def _command(name: str) -> Callable[[argparse.Namespace], int]:
     """`run(args)` of `sim.app.commands.NAME`, imported only when the command runs."""
 
     def run(args: argparse.Namespace) -> int:
-        import importlib
 
         return importlib.import_module(f"sim.app.commands.{name}").run(args)
 
@@ -425,7 +427,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     if func is None:
         parser.print_help()
         return 2
-    from sim.app.commands.runtime import Terminated, raise_on_termination
 
     raise_on_termination()
     try:
@@ -463,7 +464,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 def usd_error_line(exc: BaseException) -> str:
     """One line from a usd-core error (`pxr.Tf.ErrorException` names each error's C++ function
     and source file before the commentary in quotes): the first error's commentary."""
-    import re
 
     lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
     for line in lines:

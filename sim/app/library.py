@@ -18,12 +18,20 @@ from __future__ import annotations
 
 import hashlib
 import json
+import multiprocessing
+import tempfile
 import time
+import uuid
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
+from fitting.fitted_model import load_fitted_model
+from scenes.atomic import write_bytes_atomic
 from scenes.errors import InputError
 from scenes.versions import anatomorph_version
+from sim.app.animate import animate
+from sim.app.warp_init import quiet_warp
 
 #: customLayerData["anatomorph"] key holding a stage's library key.
 KEY_FIELD = "library_key"
@@ -110,9 +118,6 @@ class ClipResult:
 def animate_clip(job: dict) -> ClipResult:
     """Worker: animate one clip (a picklable job dict from `run_library`); never raises for a
     bad clip or numerical trouble, it reports them."""
-    from fitting.fitted_model import load_fitted_model
-    from sim.app.animate import animate
-    from sim.app.warp_init import quiet_warp
 
     clip, output = Path(job["clip"]), Path(job["output"])
     start = time.perf_counter()
@@ -149,7 +154,6 @@ def animate_clip(job: dict) -> ClipResult:
 def cluster_clip(job: dict, fit_bytes: bytes) -> tuple[ClipResult, bytes | None]:
     """Dask task: `animate_clip` in a scratch folder of the worker from the fit's and the
     clip's bytes; returns the result and the stage's bytes (None on failure)."""
-    import tempfile
 
     with tempfile.TemporaryDirectory(prefix="anatomorph-clip-") as tmp:
         work = Path(tmp)
@@ -169,11 +173,8 @@ def cluster_clip(job: dict, fit_bytes: bytes) -> tuple[ClipResult, bytes | None]
 
 def _run_cluster(address: str, fit_path: Path, jobs: list[dict], note) -> None:
     """The clips on the Dask scheduler at `address`; stages written here as they come."""
-    import uuid
 
     from distributed import Client, as_completed
-
-    from scenes.atomic import write_bytes_atomic
 
     try:
         client = Client(address, timeout="20s")
@@ -262,9 +263,6 @@ def run_library(
         for job in jobs:
             note(animate_clip(job))
     else:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-
         context = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
             futures = [pool.submit(animate_clip, job) for job in jobs]

@@ -17,6 +17,10 @@ import hashlib
 import json
 from pathlib import Path
 
+from fitting.fit import FitParams, fit_body, fit_params_json
+from fitting.fitted_model import load_fitted_model
+from fitting.npz_io import ContainerError
+from scenes.body import BUILTIN_BODIES, builtin_body
 from scenes.errors import InputError
 from scenes.versions import package_versions
 from sim.app.cache import fit_cache_dir
@@ -43,7 +47,6 @@ def cache_path(name: str, cache_dir: Path | None = None) -> Path:
     """Where the default-parameter fit of the built-in body `name` is cached (`cache_dir`,
     default `fit_cache_dir()`): NAME-DIGEST.fit.npz, DIGEST from the fit parameters, the
     package versions and the fitting code (module docstring)."""
-    from fitting.fit import FitParams, fit_params_json
 
     text = json.dumps(
         {
@@ -59,7 +62,6 @@ def cache_path(name: str, cache_dir: Path | None = None) -> Path:
 
 def _reusable(model, name: str) -> bool:
     """Whether a cached fit was made by this fit of the body `name`."""
-    from fitting.fit import FitParams, fit_params_json
 
     return (
         model.name == name
@@ -74,10 +76,6 @@ def resolve_model(spec: str, cache_dir: Path | None = None, progress=None):
     parameters and cached as `cache_path(NAME, cache_dir)`; an unreadable or stale cache file
     is fitted again). Returns (model, how, path) with how in {"loaded", "cached", "fitted"} and
     path the fit file."""
-    from fitting.fit import FitParams, fit_body
-    from fitting.fitted_model import load_fitted_model
-    from fitting.npz_io import ContainerError
-    from scenes.body import BUILTIN_BODIES, builtin_body
 
     spec = str(spec)
     if spec.endswith(".npz"):

@@ -15,6 +15,8 @@ import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
+from scenes.atomic import atomic_output
+
 #: metric key -> (title, y-axis label with unit, factor from the stored SI value to that unit).
 METRIC_INFO: dict[str, tuple[str, str, float]] = {
     "volume_mean_abs_dev": ("Skin volume change, mean over frames", "mean |V/V0 - 1|", 1.0),
@@ -95,8 +97,6 @@ def plot_metric(
     sweep records (method, status, varied, metrics, label). None when neither our runs nor the
     baselines have a finite value of the metric (nothing written)."""
     from matplotlib.figure import Figure
-
-    from scenes.atomic import atomic_output
 
     title, ylabel, scale = METRIC_INFO.get(metric, (metric.replace("_", " "), metric, 1.0))
     values = list(varied[param])

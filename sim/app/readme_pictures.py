@@ -24,17 +24,22 @@ from pathlib import Path
 
 import numpy as np
 
+from exports.contact_sheet import contact_sheet, write_png
+from exports.render import fit_picture, frame_camera, prepare_scene, render, render_stage_frames
+from scenes.mocap import WALK
+from sim.app.animate import animate
+from sim.app.models import load_fit
+from sim.app.rom import closeup_meshes, run_rom, select_poses
+from sim.app.warp_init import quiet_warp
+from sim.baselines import flexion_axis, lbs_points, pose_joint_rotation, rest_flexion
+from sim.deformer import Deformer, SimParams
+
 #: Where the pictures go without --out.
 OUT = Path(tempfile.gettempdir()) / "anatomorph-readme-pictures"
 
 
 def elbow_comparison(model, path: Path) -> Path:
     """LBS and anatomorph side by side at 120 deg elbow flexion (between the bones)."""
-    from exports.contact_sheet import contact_sheet, write_png
-    from exports.render import frame_camera, prepare_scene, render
-    from sim.app.rom import closeup_meshes
-    from sim.baselines import flexion_axis, lbs_points, pose_joint_rotation, rest_flexion
-    from sim.deformer import Deformer, SimParams
 
     skeleton = model.skeleton
     joint = "LeftForeArm"
@@ -75,13 +80,6 @@ def main(argv: list[str] | None = None) -> int:
 def make_pictures(out: Path, work: Path, sweep: str | None = None) -> None:
     """Write the pictures listed in the module docstring into `out`; the stages they are
     rendered from go to `work`."""
-    from exports.contact_sheet import contact_sheet, write_png
-    from exports.render import fit_picture, render_stage_frames
-    from scenes.mocap import WALK
-    from sim.app.animate import animate
-    from sim.app.models import load_fit
-    from sim.app.rom import run_rom, select_poses
-    from sim.app.warp_init import quiet_warp
 
     quiet_warp()
     model = load_fit("john")

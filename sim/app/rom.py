@@ -14,9 +14,23 @@ the RMS edge strain.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import time
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
 
 import numpy as np
+
+from exports.contact_sheet import contact_sheet, write_png
+from exports.render import SceneMesh, frame_camera, prepare_scene, render
+from exports.usd_static import BONE_COLOR, SKIN_COLOR, StageStatic, muscle_faces, muscle_group_color
+from exports.usd_writer import UsdAnimationWriter
+from scenes.errors import InputError
+from sim.app.frame_loop import check_frame, write_state
+from sim.articulated import articulated_from_fitted
+from sim.baselines import BASELINES, skinner_for
+from sim.deformer import Deformer, SimParams, axis_angle_matrix, forward_kinematics
+from sim.layer_metrics import layer_meter_for
+from sim.metrics import edge_strain
 
 #: Frames from rest to a pose's extreme in the stage.
 RAMP_FRAMES = 8
@@ -195,7 +209,6 @@ def turn_axis_angle(skeleton, turn: Turn) -> tuple[np.ndarray, float]:
 
 def pose_motion(skeleton, pose: Pose, share: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """Segment motions (R (J, 3, 3), t (J, 3)) of `pose` at `share` of its angles (0 = rest)."""
-    from sim.deformer import axis_angle_matrix, forward_kinematics
 
     local = np.tile(np.eye(3), (len(skeleton.names), 1, 1))
     for turn in pose.turns:
@@ -212,7 +225,6 @@ def pose_names() -> list[str]:
 
 def select_poses(names: str | None) -> list[Pose]:
     """The poses named in a comma list ("all" or None: every pose); InputError for others."""
-    from scenes.errors import InputError
 
     if names is None or names.strip() in ("", "all"):
         return list(ROM_POSES)
@@ -250,8 +262,6 @@ class RomResult:
 
 def closeup_meshes(model, skin, muscle_points, rotations, translations, n_around: int):
     """Opaque skin, muscles (coloured by group) and bones of one frame, for a close-up."""
-    from exports.render import SceneMesh
-    from exports.usd_static import BONE_COLOR, SKIN_COLOR, muscle_faces, muscle_group_color
 
     m, s = np.asarray(model.slice_centres).shape[:2]
     per = s * n_around + 2
@@ -272,8 +282,6 @@ def closeup_meshes(model, skin, muscle_points, rotations, translations, n_around
 def closeup(model, pose: Pose, skins: dict, muscles: dict, rotations, translations, n_around):
     """(H, W, 3) uint8: ours beside LBS at the pose's extreme, opaque skin, the same camera on
     the moved centre of the pose's focus joint."""
-    from exports.contact_sheet import contact_sheet
-    from exports.render import frame_camera, prepare_scene, render
 
     j = model.skeleton.index(pose.focus)
     centre = rotations[j] @ model.skeleton.heads[j] + translations[j]
@@ -304,19 +312,6 @@ def run_rom(
     ramps up from rest over `ramp` frames and back), measure every pose's extreme for ours, LBS
     and DQS, and with `pictures` (a folder) write a close-up PNG per pose there.
     `progress(done, total)` after each pose."""
-    import time
-    from dataclasses import asdict, replace
-    from pathlib import Path
-
-    from exports.contact_sheet import write_png
-    from exports.usd_static import StageStatic
-    from exports.usd_writer import UsdAnimationWriter
-    from sim.app.frame_loop import check_frame, write_state
-    from sim.articulated import articulated_from_fitted
-    from sim.baselines import BASELINES, skinner_for
-    from sim.deformer import Deformer, SimParams
-    from sim.layer_metrics import layer_meter_for
-    from sim.metrics import edge_strain
 
     clock = time.perf_counter()
     params = (params or SimParams()).validate()

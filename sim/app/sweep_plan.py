@@ -11,16 +11,21 @@ import itertools
 import json
 import os
 import re
+import typing
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from scenes.bvh import read_bvh
 from scenes.errors import InputError
 from scenes.versions import anatomorph_version
 from sim.app.driven import resolve_frames
 from sim.app.models import resolve_model
+from sim.app.settings import apply_settings, parse_assignments
 from sim.baselines import BASELINES as BASELINE_METHODS
+from sim.deformer import SimParams
 from sim.modes import check_mode
+from sim.retarget import retarget
 
 #: Name and version of the run records and results.json.
 FORMAT_NAME = "anatomorph-sweep"
@@ -44,7 +49,6 @@ def parse_grid(items: Sequence[str] | None) -> dict[str, list[str]]:
     split at commas. InputError for an item without '=', an empty value list or a name given
     twice.
     """
-    from sim.app.settings import parse_assignments
 
     grid: dict[str, list[str]] = {}
     for item in items or ():
@@ -76,9 +80,6 @@ def expand_grid(base, grid: Mapping[str, Sequence]) -> tuple[dict[str, list], li
         InputError: unknown name (the known ones listed), a value of the wrong type or out of
             range (the field's `validate` message), a field that cannot be swept (dicts).
     """
-    import typing
-
-    from sim.app.settings import apply_settings
 
     hints = typing.get_type_hints(type(base))
     varied: dict[str, list] = {}
@@ -233,9 +234,6 @@ def plan_sweep(
 
     Args: as `run_sweep`.
     """
-    from scenes.bvh import read_bvh
-    from sim.deformer import SimParams
-    from sim.retarget import retarget
 
     check_mode(mode)
     output = Path(output)

@@ -50,19 +50,27 @@ CSV, null in the JSON.
 
 from __future__ import annotations
 
+import asyncio
 import hashlib
 import json
 import math
+import multiprocessing
 import os
 import socket
+import tempfile
 import threading
 import time
 import traceback
 import uuid
 from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from fitting.anchoring import Anchors
+from fitting.fitted_model import load_fitted_model
+from scenes.atomic import write_text_atomic
 from scenes.errors import InputError
 from scenes.json_ready import json_ready
 from sim.app.api import (
@@ -73,6 +81,7 @@ from sim.app.api import (
     skin_clip,
 )
 from sim.app.driven import DrivenClip, drive_clip
+from sim.app.plots import plot_sweep
 from sim.app.sweep_plan import (
     FORMAT_NAME,
     FORMAT_VERSION,
@@ -85,6 +94,8 @@ from sim.app.sweep_plan import (
     plan_sweep,
 )
 from sim.app.sweep_tables import write_tables
+from sim.app.warp_init import quiet_warp
+from sim.deformer import SimParams
 from sim.layer_metrics import layer_rows
 
 # --- one run ------------------------------------------------------------------------------------
@@ -122,11 +133,6 @@ class LoadedContext:
 
 def load_context(context: RunContext) -> LoadedContext:
     """Load the FittedModel (from fit_bytes when given, else fit_path) and the anchors."""
-    import tempfile
-
-    from fitting.anchoring import Anchors
-    from fitting.fitted_model import load_fitted_model
-    from sim.app.warp_init import quiet_warp
 
     quiet_warp()
     if context.fit_bytes is not None:
@@ -145,7 +151,6 @@ def execute_run(spec: RunSpec, loaded: LoadedContext) -> dict:
     """Run one `RunSpec` and return its outcome: {key, status, error, traceback, metrics,
     seconds, usd, host, pid}. An exception of the run (not KeyboardInterrupt) is caught and
     returned as status "failed" with "Type: message"."""
-    from sim.deformer import SimParams
 
     ctx = loaded.context
     start = time.perf_counter()
@@ -257,7 +262,6 @@ def make_record(plan: SweepPlan, spec: RunSpec, outcome: Mapping) -> dict:
 
 
 def write_record(path: Path, record: Mapping) -> None:
-    from scenes.atomic import write_text_atomic
 
     write_text_atomic(path, json.dumps(json_ready(record), indent=1) + "\n")
 
@@ -431,8 +435,6 @@ def run_sweep(
     result.rows = [records[s.key] for s in plan.runs]
     result.results_csv, result.results_json = write_tables(plan, result.rows)
     if plots:
-        from sim.app.plots import plot_sweep
-
         result.plots = plot_sweep(
             result.rows,
             plan.varied,
@@ -447,7 +449,6 @@ def run_sweep(
 
 
 def _make_context(plan: SweepPlan, model, moved, for_cluster: bool) -> RunContext:
-    from sim.app.warp_init import quiet_warp
 
     quiet_warp()
     clip = drive_clip(model, moved, plan.mode, first_frame=plan.frames[0])
@@ -487,9 +488,6 @@ def _run_local(
         for spec in pending:
             finished(spec, execute_run(spec, loaded))
         return []
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-    from concurrent.futures.process import BrokenProcessPool
 
     lost: list[tuple[RunSpec, str]] = []
     pool = ProcessPoolExecutor(
@@ -538,7 +536,6 @@ CLUSTER_TIMEOUT_S = 20.0
 def probe_scheduler(address: str, timeout_s: float = CLUSTER_TIMEOUT_S) -> None:
     """InputError unless a Dask scheduler answers at `address` within `timeout_s` (a
     `distributed.Client` would wait forever on a port that accepts and then says nothing)."""
-    import asyncio
 
     from distributed.core import rpc
 

@@ -12,6 +12,7 @@ import math
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 
+from scenes.atomic import write_text_atomic
 from scenes.json_ready import json_ready
 from sim.app.sweep_plan import FORMAT_NAME, FORMAT_VERSION, STATUS_OK, SweepPlan
 
@@ -36,7 +37,6 @@ def write_tables(plan: SweepPlan, rows: list[dict]) -> tuple[Path, Path]:
     """OUT/results.csv and OUT/results.json (atomic). CSV columns: key, method, label,
     status, the varied parameters, the other SimParams fields, the metrics, seconds, usd,
     error; baseline rows leave the parameters empty."""
-    from scenes.atomic import write_text_atomic
 
     metrics = metric_names(rows)
     varied = list(plan.varied)

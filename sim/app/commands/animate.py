@@ -7,11 +7,22 @@ import argparse
 import json
 import sys
 import time
+from dataclasses import asdict
 from pathlib import Path
 
+from exports.contact_sheet import mp4_available, write_animation
+from exports.render import render_stage_frames
+from exports.usd_writer import LAYERS
+from scenes.atomic import write_text_atomic
 from scenes.errors import InputError
+from sim.app.animate import animate
 from sim.app.commands.outputs import check_distinct, check_output
+from sim.app.commands.progress import Progress
+from sim.app.library import clip_paths, run_library
 from sim.app.models import resolve_model
+from sim.app.settings import apply_settings, parse_assignments
+from sim.app.warp_init import quiet_warp
+from sim.deformer import SimParams
 
 
 def output_paths(args: argparse.Namespace) -> dict[str, Path | None]:
@@ -27,8 +38,6 @@ def output_paths(args: argparse.Namespace) -> dict[str, Path | None]:
             args.summary_json, (".json",), inputs, "--summary-json"
         )
     if args.gif:
-        from exports.contact_sheet import mp4_available
-
         paths["--gif"] = check_output(args.gif, (".gif", ".mp4"), inputs, "--gif")
         if paths["--gif"].suffix == ".mp4" and not mp4_available():
             # written as a GIF of the same name (see exports.contact_sheet.write_animation)
@@ -38,11 +47,6 @@ def output_paths(args: argparse.Namespace) -> dict[str, Path | None]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sim.app.animate import animate
-    from sim.app.commands.progress import Progress
-    from sim.app.settings import apply_settings, parse_assignments
-    from sim.app.warp_init import quiet_warp
-    from sim.deformer import SimParams
 
     motions = [args.motion] if isinstance(args.motion, str) else list(args.motion)
     if len(motions) > 1 or Path(motions[0]).is_dir():
@@ -123,8 +127,6 @@ def run(args: argparse.Namespace) -> int:
     if result.layer_metrics:
         print(layer_table(result.layer_metrics))
     if args.summary_json:
-        from scenes.atomic import write_text_atomic
-
         summary = {"written_by": "anatomorph", **result.as_dict()}
         write_text_atomic(paths["--summary-json"], json.dumps(summary, indent=1) + "\n")
     if args.gif:
@@ -138,10 +140,6 @@ def run(args: argparse.Namespace) -> int:
 
 def run_library_command(args: argparse.Namespace, motions: list[str]) -> int:
     """Several clips onto one fit (`sim.app.library`): one stage per clip in the folder -o."""
-    from sim.app.library import clip_paths, run_library
-    from sim.app.settings import apply_settings, parse_assignments
-    from sim.app.warp_init import quiet_warp
-    from sim.deformer import SimParams
 
     folder = Path(args.output)
     if folder.suffix.lower() in (".usdc", ".usda", ".usd"):
@@ -188,10 +186,6 @@ def run_library_command(args: argparse.Namespace, motions: list[str]) -> int:
         f"{len(failed)} failed; wall {time.perf_counter() - start:.1f} s"
     )
     if args.summary_json:
-        from dataclasses import asdict
-
-        from scenes.atomic import write_text_atomic
-
         rows = [asdict(r) for r in results]
         write_text_atomic(args.summary_json, json.dumps(rows, indent=1) + "\n")
     if failed:
@@ -213,7 +207,6 @@ def parse_fps(value):
 
 def parse_layers(text: str) -> tuple[str, ...]:
     """--layers "skin,muscles,...": the names, checked; InputError otherwise."""
-    from exports.usd_writer import LAYERS
 
     names = tuple(x.strip() for x in str(text).split(",") if x.strip())
     bad = [x for x in names if x not in LAYERS]
@@ -283,8 +276,6 @@ def layer_table(layers: dict) -> str:
 def write_gif(stage: Path, path: Path, first: int, count: int, fps: float, pictures: int = 24):
     """Render about `pictures` evenly spaced frames of `stage` into an animation at `path`
     (GIF; MP4 when imageio-ffmpeg is installed and the name ends in .mp4)."""
-    from exports.contact_sheet import write_animation
-    from exports.render import render_stage_frames
 
     step = max(1, count // pictures)
     frames = list(range(first, first + count, step))

@@ -39,10 +39,15 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from fitting.fit import FitParams, fit_body
 from scenes.atomic import write_text_atomic
+from scenes.body import builtin_body
 from scenes.errors import InputError
 from scenes.json_ready import json_ready
 from scenes.versions import package_versions
+from sim.app.bench_drive import bench_drive
+from sim.app.models import load_fit
+from sim.app.warp_init import quiet_warp
 
 FORMAT = "anatomorph-bench"
 FORMAT_VERSION = 1
@@ -88,8 +93,6 @@ class BenchContext:
     def fitted_model(self):
         """The body's FittedModel with default FitParams (fitted once and cached, not timed)."""
         if self.fitted is None:
-            from sim.app.models import load_fit
-
             self.fitted = load_fit(self.body)
         return self.fitted
 
@@ -178,7 +181,6 @@ _DRIVE_LABELS = {
 
 def _bench_drive(ctx: BenchContext, _module) -> dict:
     """Targets: kinematic <= 0.2 ms/frame, tracked <= 5 ms/frame on the walk clip."""
-    from sim.app.bench_drive import bench_drive
 
     bench_drive(ctx.body, frames=DRIVE_WARM_FRAMES, repeats=1)
     report = bench_drive(ctx.body, frames=ctx.drive_frames, repeats=ctx.repeats)
@@ -195,8 +197,6 @@ def _bench_drive(ctx: BenchContext, _module) -> dict:
 
 def _bench_fit(ctx: BenchContext, _module) -> dict:
     """Targets: whole warm fit <= 10 s; direct morphing >= 20x faster than the iterative one."""
-    from fitting.fit import FitParams, fit_body
-    from scenes.body import builtin_body
 
     body = builtin_body(ctx.body)
     methods = ("direct", "iterative")
@@ -402,7 +402,6 @@ def collect(
     """Run the named benchmarks; returns the JSON-ready report (see the module docstring).
 
     InputError for an unknown target or body, or repeats < 1 (nothing is run then)."""
-    from scenes.body import builtin_body
 
     unknown = [t for t in targets if t not in BENCHMARKS]
     if unknown:
@@ -487,7 +486,6 @@ def run(args: argparse.Namespace) -> int:
 
     Uses args.target, args.json, args.repeats, args.body and, when present, args.frames (a, b)
     for the drive clip. Returns 0, or 1 when a benchmark raised."""
-    from sim.app.warp_init import quiet_warp
 
     quiet_warp()
     target = getattr(args, "target", None) or "all"

@@ -6,10 +6,11 @@ import argparse
 import json
 import sys
 
+from scenes.body import BUILTIN_BODIES, builtin_body
+
 
 def describe_bodies() -> list[dict]:
     """One record per built-in body: name, description, macros, height, mass, counts."""
-    from scenes.body import BUILTIN_BODIES, builtin_body
 
     rows = []
     for name, spec in BUILTIN_BODIES.items():

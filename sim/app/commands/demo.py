@@ -10,20 +10,20 @@ import argparse
 import time
 from pathlib import Path
 
+from exports.contact_sheet import contact_sheet, write_png
+from exports.render import fit_picture, render_stage_frames
 from scenes.errors import InputError
+from scenes.mocap import WALK
+from sim.app.animate import animate
+from sim.app.commands.animate import format_floor, layer_table
+from sim.app.commands.outputs import check_output
+from sim.app.commands.progress import Progress
+from sim.app.models import resolve_model
+from sim.app.warp_init import quiet_warp
 
 
 def run(args: argparse.Namespace) -> int:
-    from exports.contact_sheet import contact_sheet, write_png
-    from exports.render import fit_picture, render_stage_frames
     from fitting.criteria import format_criteria_table
-    from scenes.mocap import WALK
-    from sim.app.animate import animate
-    from sim.app.commands.animate import format_floor, layer_table
-    from sim.app.commands.outputs import check_output
-    from sim.app.commands.progress import Progress
-    from sim.app.models import resolve_model
-    from sim.app.warp_init import quiet_warp
 
     out = Path(args.out)
     if out.exists() and not out.is_dir():

@@ -7,9 +7,14 @@ import json
 import time
 from pathlib import Path
 
+from fitting.fit import STAGES, FitParams, fit_body
 from scenes.atomic import write_text_atomic
+from scenes.body import builtin_body, load_user_body
 from scenes.errors import InputError
 from sim.app.commands.outputs import check_distinct, check_output
+from sim.app.commands.progress import Progress
+from sim.app.settings import apply_settings, parse_assignments
+from sim.app.warp_init import quiet_warp
 
 
 def _write_json_atomically(path: Path, payload: dict) -> None:
@@ -19,7 +24,6 @@ def _write_json_atomically(path: Path, payload: dict) -> None:
 def load_body(args: argparse.Namespace, report: list[str] | None = None):
     """The Body named by --body, or read from --skin (with --skeleton, or rigged from the
     template; its summary lines go to `report`)."""
-    from scenes.body import builtin_body, load_user_body
 
     unit, up = getattr(args, "unit", None), getattr(args, "up", None)
     if (unit or up) and (args.body or args.skeleton):
@@ -56,10 +60,6 @@ def output_paths(args: argparse.Namespace) -> dict[str, Path | None]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from fitting.fit import STAGES, FitParams, fit_body
-    from sim.app.commands.progress import Progress
-    from sim.app.settings import apply_settings, parse_assignments
-    from sim.app.warp_init import quiet_warp
 
     paths = output_paths(args)
     output, mjcf, picture, report_path = paths.values()

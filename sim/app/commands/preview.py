@@ -14,7 +14,12 @@ import itertools
 import math
 from pathlib import Path
 
+from exports.contact_sheet import contact_sheet, mp4_available, write_animation, write_png
+from exports.render import VIEWS, StageReader, render_stage_frames
 from scenes.errors import InputError
+from sim.app.commands.outputs import check_output
+from sim.app.commands.progress import Progress
+from sim.app.warp_init import quiet_warp
 
 DEFAULT_FRAME_COUNT = 6
 #: Pictures one preview renders at most.
@@ -63,11 +68,6 @@ def parse_frames(text: str | None, start: float, end: float) -> list[int]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from exports.contact_sheet import contact_sheet, mp4_available, write_animation, write_png
-    from exports.render import VIEWS, StageReader, render_stage_frames
-    from sim.app.commands.outputs import check_output
-    from sim.app.commands.progress import Progress
-    from sim.app.warp_init import quiet_warp
 
     stage = Path(args.stage)
     if stage.suffix.lower() not in STAGE_SUFFIXES:

@@ -7,20 +7,21 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import asdict
 from pathlib import Path
 
+from scenes.atomic import write_text_atomic
 from scenes.errors import InputError
 from sim.app.commands.outputs import check_output
+from sim.app.models import resolve_model
+from sim.app.rom import rom_table, run_rom, select_poses
+from sim.app.settings import apply_settings, parse_assignments
+from sim.app.warp_init import quiet_warp
+from sim.deformer import SimParams
 
 
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
-
-    from sim.app.models import resolve_model
-    from sim.app.rom import rom_table, run_rom, select_poses
-    from sim.app.settings import apply_settings, parse_assignments
-    from sim.app.warp_init import quiet_warp
-    from sim.deformer import SimParams
 
     inputs = {"FIT_OR_BODY": args.model if str(args.model).endswith(".npz") else None}
     output = check_output(args.output, (".usdc", ".usda"), inputs, "-o")
@@ -65,10 +66,6 @@ def run(args: argparse.Namespace) -> int:
             f"{worst['sharp_fold_share_max'] * 100:.2f} %"
         )
     if args.summary_json:
-        from dataclasses import asdict
-
-        from scenes.atomic import write_text_atomic
-
         write_text_atomic(args.summary_json, json.dumps(asdict(result), indent=1) + "\n")
     frames = sum(2 * args.ramp + 1 for _ in poses)
     print(

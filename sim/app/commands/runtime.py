@@ -1,6 +1,8 @@
 """How a command ends when the process is told to stop: SIGTERM and SIGHUP become `Terminated`
 in the main thread, so outputs are cleaned up before the exit."""
 
+import signal
+
 
 class Terminated(BaseException):
     """Raised in the main thread when the process gets SIGTERM or SIGHUP, so `with` blocks
@@ -26,7 +28,6 @@ def check_terminated() -> None:
 
 def raise_on_termination() -> None:
     """Turn SIGTERM and SIGHUP into `Terminated` for the rest of the process (main thread)."""
-    import signal
 
     _pending.clear()
 

@@ -4,16 +4,18 @@ from __future__ import annotations
 
 import argparse
 import time
+from dataclasses import replace
 
+from exports.skeleton_picture import skeleton_picture
+from scenes.body import auto_rig_user_body, save_skeleton_json
+from scenes.skeleton import Skeleton
 from sim.app.commands.outputs import check_output
+from sim.app.warp_init import quiet_warp
 
 
 def unturned(body, frame):
     """`body` with its points turned back by the frame's heading, so that the skeleton JSON's
     axis labels (`up`, `front`) describe the mesh file exactly."""
-    from dataclasses import replace
-
-    from scenes.skeleton import Skeleton
 
     sk = body.skeleton
     turn = frame.axes_from_canonical
@@ -26,8 +28,6 @@ def unturned(body, frame):
 
 
 def run(args: argparse.Namespace) -> int:
-    from scenes.body import auto_rig_user_body, save_skeleton_json
-    from sim.app.warp_init import quiet_warp
 
     output = check_output(args.output, (".json",))
     quiet_warp()
@@ -43,8 +43,6 @@ def run(args: argparse.Namespace) -> int:
     )
     written = [output]
     if not args.no_picture:
-        from exports.skeleton_picture import skeleton_picture
-
         stem = output.name.removesuffix(".json")
         written.append(skeleton_picture(body, output.with_name(stem + ".png")))
     print("\n".join(report.lines()))

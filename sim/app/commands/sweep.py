@@ -10,18 +10,18 @@ import time
 from pathlib import Path
 
 from scenes.errors import InputError
+from sim.app.commands.outputs import check_output
+from sim.app.commands.progress import Progress
+from sim.app.sweep_plan import parse_grid
+from sim.app.sweep_run import run_sweep
+from sim.app.sweep_tables import summary_table
+from sim.app.warp_init import quiet_warp
 
 
 def run(args: argparse.Namespace) -> int:
     """Arguments: body (built-in body name) or fit (a .fit.npz), motion, set (list of
     "name=v1,v2"), output (folder), workers, frames ("A:B"), mode, usd (bool), cluster
     (Dask scheduler address)."""
-    from sim.app.commands.outputs import check_output
-    from sim.app.commands.progress import Progress
-    from sim.app.sweep_plan import parse_grid
-    from sim.app.sweep_run import run_sweep
-    from sim.app.sweep_tables import summary_table
-    from sim.app.warp_init import quiet_warp
 
     body, fit = getattr(args, "body", None), getattr(args, "fit", None)
     if bool(body) == bool(fit):
