@@ -124,7 +124,6 @@ class _RunningMetrics:
     metrics of `sim.metrics`, accumulated frame by frame so nothing is kept)."""
 
     def __init__(self, rest: np.ndarray, faces: np.ndarray) -> None:
-
         self._volume = mesh_volumes
         self.faces = faces
         self.edges = unique_edges(faces)

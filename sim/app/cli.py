@@ -18,7 +18,6 @@ def _command(name: str) -> Callable[[argparse.Namespace], int]:
     """`run(args)` of `sim.app.commands.NAME`, imported only when the command runs."""
 
     def run(args: argparse.Namespace) -> int:
-
         return importlib.import_module(f"sim.app.commands.{name}").run(args)
 
     return run

@@ -1,7 +1,9 @@
 """Parameter sweeps: the Cartesian product of `SimParams` values on one fitted model and one clip,
 run in worker processes (or on a Dask cluster), with the LBS/DQS baselines beside every table.
 
-One sweep, `run_sweep(fit, motion, grid, output=OUT)`:
+This module runs them (the executors, the run records, `run_sweep`); `sim.app.sweep_plan` makes
+the plan and the keys, `sim.app.sweep_tables` the tables. One sweep,
+`run_sweep(fit, motion, grid, output=OUT)`:
 
 1. **Plan.** `grid` maps SimParams names to lists of values (`parse_grid` reads the CLI's
    `--set name=v1,v2`; each value is converted and validated by `sim.app.settings`, so a
@@ -262,7 +264,6 @@ def make_record(plan: SweepPlan, spec: RunSpec, outcome: Mapping) -> dict:
 
 
 def write_record(path: Path, record: Mapping) -> None:
-
     write_text_atomic(path, json.dumps(json_ready(record), indent=1) + "\n")
 
 
@@ -449,7 +450,6 @@ def run_sweep(
 
 
 def _make_context(plan: SweepPlan, model, moved, for_cluster: bool) -> RunContext:
-
     quiet_warp()
     clip = drive_clip(model, moved, plan.mode, first_frame=plan.frames[0])
     carried = getattr(model, "anchors", None) is not None

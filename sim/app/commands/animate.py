@@ -47,7 +47,6 @@ def output_paths(args: argparse.Namespace) -> dict[str, Path | None]:
 
 
 def run(args: argparse.Namespace) -> int:
-
     motions = [args.motion] if isinstance(args.motion, str) else list(args.motion)
     if len(motions) > 1 or Path(motions[0]).is_dir():
         return run_library_command(args, motions)
@@ -117,15 +116,7 @@ def run(args: argparse.Namespace) -> int:
             f"{crit['muscle_samples_in_skin']['fraction'] * 100:.2f} %, bone vertices inside "
             f"{inside:.2f} %"
         )
-    m = result.metrics
-    print(
-        f"deformation: skin volume |V/V0 - 1| mean {m['volume_mean_abs_dev']:.4f}, max "
-        f"{m['volume_max_abs_dev']:.4f}; RMS edge strain {m['strain_rms']:.4f}"
-    )
-    if result.floor:
-        print(format_floor(result.floor))
-    if result.layer_metrics:
-        print(layer_table(result.layer_metrics))
+    print(quality_report(result))
     if args.summary_json:
         summary = {"written_by": "anatomorph", **result.as_dict()}
         write_text_atomic(paths["--summary-json"], json.dumps(summary, indent=1) + "\n")
@@ -225,6 +216,22 @@ def parse_rest_frame(text: str):
     if key.isdigit():
         return int(key)
     raise InputError(f"--rest-frame {text!r}: expected auto, none or a frame number")
+
+
+def quality_report(result) -> str:
+    """What a run's stage is worth, as `animate` and `demo` print it: the skin's volume and
+    strain, the floor contact (`format_floor`) and the layer table (`layer_table`) of a
+    `sim.app.animate.AnimationResult`."""
+    m = result.metrics
+    lines = [
+        f"deformation: skin volume |V/V0 - 1| mean {m['volume_mean_abs_dev']:.4f}, max "
+        f"{m['volume_max_abs_dev']:.4f}; RMS edge strain {m['strain_rms']:.4f}"
+    ]
+    if result.floor:
+        lines.append(format_floor(result.floor))
+    if result.layer_metrics:
+        lines.append(layer_table(result.layer_metrics))
+    return "\n".join(lines)
 
 
 def format_floor(floor: dict) -> str:

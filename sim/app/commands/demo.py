@@ -15,7 +15,7 @@ from exports.render import fit_picture, render_stage_frames
 from scenes.errors import InputError
 from scenes.mocap import WALK
 from sim.app.animate import animate
-from sim.app.commands.animate import format_floor, layer_table
+from sim.app.commands.animate import quality_report
 from sim.app.commands.outputs import check_output
 from sim.app.commands.progress import Progress
 from sim.app.models import resolve_model
@@ -51,15 +51,7 @@ def run(args: argparse.Namespace) -> int:
         f"deform {s.get('deform', 0):.2f} s, write {s.get('write', 0):.2f} s "
         f"({result.ms_per_frame:.1f} ms per frame)"
     )
-    m = result.metrics
-    print(
-        f"deformation: skin volume |V/V0 - 1| mean {m['volume_mean_abs_dev']:.4f}, "
-        f"max {m['volume_max_abs_dev']:.4f}; RMS edge strain {m['strain_rms']:.4f}"
-    )
-    if result.floor:
-        print(format_floor(result.floor))
-    if result.layer_metrics:
-        print(layer_table(result.layer_metrics))
+    print(quality_report(result))
     first = result.first_frame
     frames = [first + round(i * (result.frames - 1) / 5) for i in range(6)]
     images = render_stage_frames(stage, frames, "side", 480, 360)

@@ -60,7 +60,6 @@ def output_paths(args: argparse.Namespace) -> dict[str, Path | None]:
 
 
 def run(args: argparse.Namespace) -> int:
-
     paths = output_paths(args)
     output, mjcf, picture, report_path = paths.values()
     params = apply_settings(FitParams(), parse_assignments(args.set))

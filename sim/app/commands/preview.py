@@ -68,7 +68,6 @@ def parse_frames(text: str | None, start: float, end: float) -> list[int]:
 
 
 def run(args: argparse.Namespace) -> int:
-
     stage = Path(args.stage)
     if stage.suffix.lower() not in STAGE_SUFFIXES:
         raise InputError(

@@ -28,7 +28,6 @@ def unturned(body, frame):
 
 
 def run(args: argparse.Namespace) -> int:
-
     output = check_output(args.output, (".json",))
     quiet_warp()
     start = time.perf_counter()
