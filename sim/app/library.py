@@ -21,7 +21,6 @@ import json
 import multiprocessing
 import tempfile
 import time
-import uuid
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,6 +30,7 @@ from scenes.atomic import write_bytes_atomic
 from scenes.errors import InputError
 from scenes.versions import anatomorph_version
 from sim.app.animate import animate
+from sim.app.dask_jobs import cluster_results
 from sim.app.warp_init import quiet_warp
 
 #: customLayerData["anatomorph"] key holding a stage's library key.
@@ -173,45 +173,19 @@ def cluster_clip(job: dict, fit_bytes: bytes) -> tuple[ClipResult, bytes | None]
 
 def _run_cluster(address: str, fit_path: Path, jobs: list[dict], note) -> None:
     """The clips on the Dask scheduler at `address`; stages written here as they come."""
-
-    from distributed import Client, as_completed
-
-    try:
-        client = Client(address, timeout="20s")
-    except (OSError, TimeoutError, ValueError) as exc:
-        raise InputError(f"--cluster {address}: cannot reach the Dask scheduler ({exc})") from None
-    session = uuid.uuid4().hex[:8]
-    try:
-        fit = client.scatter(fit_path.read_bytes(), broadcast=True, hash=False)
-        tasks = [job | {"clip_bytes": Path(job["clip"]).read_bytes()} for job in jobs]
-        futures = client.map(
-            cluster_clip,
-            tasks,
-            fit_bytes=fit,
-            key=[f"anatomorph-clip-{job['key'][:16]}-{session}" for job in jobs],
-        )
-        by_key = {f.key: job for f, job in zip(futures, jobs, strict=True)}
-        for future in as_completed(futures):
-            job = by_key[future.key]
-            try:
-                result, data = future.result()
-            except Exception as exc:  # KilledWorker, lost connection: not the clip's fault
-                note(
-                    ClipResult(
-                        job["clip"],
-                        job["output"],
-                        "failed",
-                        message=f"cluster: {type(exc).__name__}: {exc}; re-run to retry",
-                        exit_code=3,
-                    )
-                )
-                continue
-            if data is not None:
-                write_bytes_atomic(job["output"], data)
-            note(result)
-            future.release()
-    finally:
-        client.close()
+    tasks = [job | {"clip_bytes": Path(job["clip"]).read_bytes()} for job in jobs]
+    keys = [f"anatomorph-clip-{job['key'][:16]}" for job in jobs]
+    for task, outcome, error in cluster_results(
+        address, cluster_clip, tasks, keys, "fit_bytes", fit_path.read_bytes()
+    ):
+        if error is not None:
+            message = f"cluster: {type(error).__name__}: {error}; re-run to retry"
+            note(ClipResult(task["clip"], task["output"], "failed", message=message, exit_code=3))
+            continue
+        result, data = outcome
+        if data is not None:
+            write_bytes_atomic(task["output"], data)
+        note(result)
 
 
 def run_library(

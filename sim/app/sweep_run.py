@@ -63,7 +63,6 @@ import tempfile
 import threading
 import time
 import traceback
-import uuid
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
@@ -82,6 +81,7 @@ from sim.app.api import (
     model_anchors,
     skin_clip,
 )
+from sim.app.dask_jobs import CONNECT_TIMEOUT_S, cluster_results
 from sim.app.driven import DrivenClip, drive_clip
 from sim.app.plots import plot_sweep
 from sim.app.sweep_plan import (
@@ -530,7 +530,7 @@ def _stop_workers(pool) -> None:
 
 
 #: Seconds a `--cluster` address has to answer as a Dask scheduler.
-CLUSTER_TIMEOUT_S = 20.0
+CLUSTER_TIMEOUT_S = CONNECT_TIMEOUT_S
 
 
 def probe_scheduler(address: str, timeout_s: float = CLUSTER_TIMEOUT_S) -> None:
@@ -572,36 +572,15 @@ def _run_cluster(
     pending: list[RunSpec],
     finished: Callable[[RunSpec, dict], None],
 ) -> list[tuple[RunSpec, str]]:
-    """The same runs on a Dask distributed scheduler at `address`."""
-    try:
-        from distributed import Client, as_completed
-    except ImportError:  # pragma: no cover - a project dependency
-        raise InputError("--cluster needs dask[distributed] installed") from None
-
-    try:
-        client = Client(address, timeout=f"{CLUSTER_TIMEOUT_S:g}s")
-    except (OSError, TimeoutError, ValueError) as exc:
-        raise InputError(f"--cluster {address}: cannot reach the Dask scheduler ({exc})") from None
+    """The same runs on a Dask distributed scheduler at `address`; returns the runs lost with
+    the reason (not recorded, so a re-run retries them)."""
     lost: list[tuple[RunSpec, str]] = []
-    session = uuid.uuid4().hex[:8]
-    try:
-        shared = client.scatter(context, broadcast=True, hash=False)
-        futures = client.map(
-            _cluster_task,
-            pending,
-            context=shared,
-            key=[f"anatomorph-run-{s.key}-{session}" for s in pending],
-        )
-        by_key = {f.key: s for f, s in zip(futures, pending, strict=True)}
-        for future in as_completed(futures):
-            spec = by_key[future.key]
-            try:
-                outcome = future.result()
-            except Exception as exc:  # KilledWorker, lost connection: not the run's fault
-                lost.append((spec, f"cluster: {type(exc).__name__}: {exc}; re-run to retry"))
-                continue
-            finished(spec, outcome)
-            future.release()
-    finally:
-        client.close()
+    keys = [f"anatomorph-run-{spec.key}" for spec in pending]
+    for spec, outcome, error in cluster_results(
+        address, _cluster_task, pending, keys, "context", context
+    ):
+        if error is not None:
+            lost.append((spec, f"cluster: {type(error).__name__}: {error}; re-run to retry"))
+            continue
+        finished(spec, outcome)
     return lost
