@@ -149,6 +149,40 @@ class _RunningMetrics:
         }
 
 
+def _stopwatch(seconds: dict[str, float]) -> Callable[[str], None]:
+    """`lap(name)`: add the time since the previous lap (or since now) to `seconds[name]`."""
+    clock = time.perf_counter()
+
+    def lap(name: str) -> None:
+        nonlocal clock
+        now = time.perf_counter()
+        seconds[name] = seconds.get(name, 0.0) + now - clock
+        clock = now
+
+    return lap
+
+
+def played_clip(model, motion_path, frames, mapping, rest_frame, fps, strict=False, warn=None):
+    """The BVH clip `motion_path` retargeted onto `model` (`sim.retarget.retarget`), cut to
+    `frames` ('A:B'; None: without its lead-in, the file's reference pose), checked
+    (`check_motion`) and resampled to `fps` (None keeps the clip's). Mapping warnings go to
+    `warn(line)` (errors with `strict`). Returns (the whole retargeted clip, the played
+    slice, (a, b) its clip frames, the stage frame of its first row)."""
+    whole = retarget(
+        read_bvh(motion_path), model.skeleton, mapping, rest_frame=rest_frame, strict=strict
+    )
+    for line in mapping_warnings(whole, strict):
+        if warn is not None:
+            warn(line)
+    a, b = resolve_frames(whole, frames)
+    moved, first = whole.slice(a, b), a
+    check_motion(moved, a)
+    if fps is not None:
+        first = round(a * whole.frame_time * fps)
+        moved = moved.resample(fps)
+    return whole, moved, (a, b), first
+
+
 def animate(
     model,
     motion_path: str | Path,
@@ -181,26 +215,10 @@ def animate(
     check_mode(mode)
     params = (sim_params or SimParams()).validate()
     seconds: dict[str, float] = {}
-    clock = time.perf_counter()
-
-    def lap(name: str) -> None:
-        nonlocal clock
-        now = time.perf_counter()
-        seconds[name] = seconds.get(name, 0.0) + now - clock
-        clock = now
-
-    whole = retarget(
-        read_bvh(motion_path), model.skeleton, mapping, rest_frame=rest_frame, strict=strict
+    lap = _stopwatch(seconds)
+    whole, moved, (a, b), first = played_clip(
+        model, motion_path, frames, mapping, rest_frame, fps, strict, warn
     )
-    for line in mapping_warnings(whole, strict):
-        if warn is not None:
-            warn(line)
-    a, b = resolve_frames(whole, frames)  # without the clip's lead-in (its reference pose)
-    moved, first = whole.slice(a, b), a
-    check_motion(moved, a)
-    if fps is not None:
-        first = round(a * whole.frame_time * fps)
-        moved = moved.resample(fps)
     driven = drive_clip(model, moved, mode, first_frame=first)
     lap("drive")
 
