@@ -143,7 +143,7 @@ def bench_usd(
     Returns:
         A JSON-ready dict: ``write_s`` (writer seconds for the frames and close, main run),
         ``write_ms_per_frame``, ``static_s`` (authoring the static content),
-        ``targets_ms_per_frame`` ({"write": 3.0}, the issue's 3 s per 1,000 frames), ``mb``,
+        ``targets_ms_per_frame`` ({"write": 3.0}, the target, 3 s per 1,000 frames), ``mb``,
         ``rss_growth_mb``, ``points_per_frame``, ``runs`` (per run: frames, static_s, frames_s,
         close_s, write_s, write_cpu_s (process CPU time: less sensitive to a busy machine),
         ms_per_frame, saves, mb, rss_growth_mb) and ``meets_target``.
@@ -160,47 +160,23 @@ def bench_usd(
     static = StageStatic.from_fitted(model, n_around=n_around or DEFAULT_N_AROUND)
     flush = DEFAULT_FLUSH_BYTES if flush_bytes is None else flush_bytes
     suffix = ".usda" if usda else ".usdc"
-    tmp = None
-    if out_dir is None:
-        tmp = tempfile.TemporaryDirectory(prefix="anatomorph-bench-usd-")
-        folder = Path(tmp.name)
-    else:
-        folder = Path(out_dir)
+    tmp = tempfile.TemporaryDirectory(prefix="anatomorph-bench-usd-") if out_dir is None else None
+    folder = Path(tmp.name if tmp is not None else out_dir)
     kw = {"normals": normals, "metadata": {"bench": True, "parameters": params or {}}}
     runs = {}
+
+    def one(label: str, frames: int, flush_bytes: int | None) -> dict:
+        path = folder / f"bench_{label}{suffix}"
+        return _run(model, static, path, frames, fps, flush_bytes=flush_bytes, **kw)
+
     try:
         if memory and n_frames >= 100:
-            # Warm-up (imports, first allocations, page cache), not reported.
-            _run(model, static, folder / f"bench_warmup{suffix}", 10, fps, flush_bytes=flush, **kw)
+            one("warmup", 10, flush)  # imports, first allocations, page cache: not reported
             small = n_frames // 10
-            runs[f"{small}_frames"] = _run(
-                model,
-                static,
-                folder / f"bench_{small}{suffix}",
-                small,
-                fps,
-                flush_bytes=flush,
-                **kw,
-            )
-        main = runs[f"{n_frames}_frames"] = _run(
-            model,
-            static,
-            folder / f"bench_{n_frames}{suffix}",
-            n_frames,
-            fps,
-            flush_bytes=flush,
-            **kw,
-        )
+            runs[f"{small}_frames"] = one(str(small), small, flush)
+        main = runs[f"{n_frames}_frames"] = one(str(n_frames), n_frames, flush)
         if unflushed:
-            runs[f"{n_frames}_frames_unflushed"] = _run(
-                model,
-                static,
-                folder / f"bench_{n_frames}_unflushed{suffix}",
-                n_frames,
-                fps,
-                flush_bytes=None,
-                **kw,
-            )
+            runs[f"{n_frames}_frames_unflushed"] = one(f"{n_frames}_unflushed", n_frames, None)
         if not keep:
             for p in folder.glob(f"bench_*{suffix}"):
                 p.unlink()

@@ -402,14 +402,7 @@ def run_sweep(
         cache_dir=cache_dir,
     )
     (plan.output / "runs").mkdir(parents=True, exist_ok=True)
-    records: dict[str, dict] = {}
-    pending: list[RunSpec] = []
-    for spec in plan.runs:
-        done = _is_done(plan, spec)
-        if done is None:
-            pending.append(spec)
-        else:
-            records[spec.key] = done
+    records, pending = _done_and_pending(plan)
     result = SweepResult(plan=plan, rows=[], skipped=list(records))
     if pending:
         context = _make_context(plan, model, moved, for_cluster=cluster is not None)
@@ -447,6 +440,19 @@ def run_sweep(
         )
     result.seconds = time.perf_counter() - t0
     return result
+
+
+def _done_and_pending(plan: SweepPlan) -> tuple[dict[str, dict], list[RunSpec]]:
+    """The finished records of `plan`'s runs by key, and the runs still to compute."""
+    records: dict[str, dict] = {}
+    pending: list[RunSpec] = []
+    for spec in plan.runs:
+        done = _is_done(plan, spec)
+        if done is None:
+            pending.append(spec)
+        else:
+            records[spec.key] = done
+    return records, pending
 
 
 def _make_context(plan: SweepPlan, model, moved, for_cluster: bool) -> RunContext:
