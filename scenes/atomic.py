@@ -4,7 +4,7 @@ existing file stays untouched until the new one is complete. Files get the usual
 (0666 less the umask), not mkstemp's 0600.
 
 Temporary files are named `.NAME.pidPID.XXXXXXXX<suffix>` (hidden, beside the target, tagged
-with the writing process). An exception, Ctrl-C or SIGTERM (`sim.commands.runtime` turns it
+with the writing process). An exception, Ctrl-C or SIGTERM (`sim.app.commands.runtime` turns it
 into an exception) removes them; a process killed outright (SIGKILL, power loss) cannot, so
 every new temporary file of a target first removes that target's leftovers: those of processes
 that no longer run, and untagged ones (`.NAME.XXXXXXXX.tmp`, older writers) not modified for
@@ -14,6 +14,7 @@ that no longer run, and untagged ones (`.NAME.XXXXXXXX.tmp`, older writers) not 
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import re
 import tempfile
@@ -27,10 +28,27 @@ STALE_UNTAGGED_S = 600.0
 _TEMP_SUFFIXES = (".tmp", ".tmp.usdc", ".tmp.usda", ".png", ".mp4")
 
 
-def _umask_mode() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return 0o666 & ~mask
+def new_file_mode() -> int:
+    """0666 less the process umask, found without setting the umask: `os.umask` can only
+    read it by changing it, and a file that another thread (Dask, a writer) creates in between
+    would get the wrong permissions. Linux states it in /proc/self/status; elsewhere a probe
+    file created with 0666 shows what the kernel leaves of it."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return 0o666 & ~int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    with tempfile.TemporaryDirectory() as folder:
+        fd = os.open(os.path.join(folder, "probe"), os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666)
+        try:
+            return os.fstat(fd).st_mode & 0o777
+        finally:
+            os.close(fd)
+
+
+#: `new_file_mode()` of this process, found once (the umask is not expected to change).
+_file_mode = functools.cache(new_file_mode)
 
 
 def _pid_alive(pid: int) -> bool:
@@ -105,7 +123,7 @@ def new_temporary(path: str | os.PathLike, suffix: str = ".tmp") -> Path:
 def publish(tmp: str | os.PathLike, path: str | os.PathLike) -> Path:
     """Give the finished temporary file `tmp` the usual permissions and rename it onto
     `path`; returns `path`."""
-    os.chmod(tmp, _umask_mode())
+    os.chmod(tmp, _file_mode())
     os.replace(tmp, path)
     return Path(path)
 

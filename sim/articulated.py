@@ -45,6 +45,7 @@ One body per skeleton segment; segment i moves with joint i. Conventions:
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from dataclasses import dataclass
 from pathlib import Path
@@ -180,7 +181,7 @@ class ArticulatedBody:
             check.body_mass, model.body_mass, rtol=1e-4, atol=1e-9
         ):
             raise RuntimeError("the MJCF written by MjSpec.to_xml does not reload the same model")
-        # marks the file as ours (sim.commands.outputs), inside the <mujoco> element
+        # marks the file as ours (sim.app.commands.outputs), inside the <mujoco> element
         head, sep, rest = xml.partition(">")
         return write_text_atomic(path, f"{head}{sep}\n  <!-- written by anatomorph -->{rest}")
 
@@ -496,7 +497,6 @@ def _with_exclusions(
 ) -> ArticulatedBody:
     """Add the excluded contact pairs: tree neighbours, segments whose skin regions touch, and
     capsules touching at rest."""
-    import dataclasses
 
     import mujoco
 
@@ -518,6 +518,11 @@ def _with_exclusions(
     return dataclasses.replace(body, excluded_pairs=excluded)
 
 
+#: The body's physics step, s: MuJoCo's model default, and the longest step of the tracked drive
+#: (`sim.drive.TrackingParams.max_timestep`).
+TIMESTEP = 0.002
+
+
 def _build_spec(body: ArticulatedBody, margin: float = 0.0) -> mujoco.MjSpec:
     import mujoco
 
@@ -525,7 +530,7 @@ def _build_spec(body: ArticulatedBody, margin: float = 0.0) -> mujoco.MjSpec:
     spec.modelname = body.name
     spec.compiler.degree = False
     spec.compiler.inertiafromgeom = mujoco.mjtInertiaFromGeom.mjINERTIAFROMGEOM_FALSE
-    spec.option.timestep = 0.002
+    spec.option.timestep = TIMESTEP
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.worldbody.add_light(name="sun", pos=[0.0, 0.0, 4.0], dir=[0.0, 0.0, -1.0])
     spec.worldbody.add_geom(

@@ -105,7 +105,9 @@ def test_output_onto_the_fit_or_a_foreign_file_is_refused(john_fit, capsys, tmp_
     assert list(tmp_path.glob("*.xml")) == []
 
 
-def test_animate_body_name_caches_apart_and_keeps_the_users_fit(john_fit, capsys, tmp_path):
+def test_animate_body_name_caches_apart_and_keeps_the_users_fit(
+    john_fit, capsys, tmp_path, anatomorph_cache
+):
     # the user's own fit, under the name the old cache used
     mine = tmp_path / "john.fit.npz"
     shutil.copyfile(john_fit, mine)
@@ -116,10 +118,13 @@ def test_animate_body_name_caches_apart_and_keeps_the_users_fit(john_fit, capsys
     assert code == 0, err
     assert f"{mine} is left untouched" in err
     assert mine.read_bytes() == before and mine.stat().st_mtime == 1_000_000_000
-    (cached,) = (tmp_path / ".anatomorph-cache").glob("john-*.fit.npz")
+    from sim.app.models import cache_path
+
+    cached = cache_path("john")
     code, _out, err = run_cli(capsys, "animate", "john", "--motion", WALK, "-o", stage, *SHORT)
-    assert code == 0 and "(cached:" in err
-    assert list((tmp_path / ".anatomorph-cache").iterdir()) == [cached]
+    assert code == 0 and f"(cached: {cached})" in err
+    assert cached.parent == anatomorph_cache / "fits" and cached.is_file()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["john.fit.npz", "walk.usdc"]
     assert mine.read_bytes() == before
 
 
@@ -132,7 +137,7 @@ def _wait_for(predicate, timeout, what):
 
 def _long_animate(fit, stage):
     return subprocess.Popen(
-        [sys.executable, "-m", "sim.cli", "animate", str(fit), "--motion", str(WALK), "-o",
+        [sys.executable, "-m", "sim.app.cli", "animate", str(fit), "--motion", str(WALK), "-o",
          str(stage), "--set", "iterations=200"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
@@ -218,7 +223,7 @@ def test_sweep_workers_end_with_their_parent_and_finished_runs_are_kept(
     args = ["sweep", "--fit", john_fit, "--motion", WALK, "-o", out, "--frames", "1:11",
             "--workers", "2", "--set", "iterations=5,100,150"]  # fmt: skip
     proc = subprocess.Popen(
-        [sys.executable, "-m", "sim.cli", *map(str, args)],
+        [sys.executable, "-m", "sim.app.cli", *map(str, args)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     try:

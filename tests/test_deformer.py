@@ -23,12 +23,11 @@ import pytest
 import warp as wp
 
 from fitting.anchoring import compute_anchors, evaluate_anchors
-from fitting.fit import fit_body
 from scenes.body import builtin_body
 from scenes.errors import InputError
 from scenes.muscle_mesh import muscle_meshes
+from sim.app.bench_frame import bench_frame, lbs_skin
 from sim.baselines import axis_angle_matrix
-from sim.bench_frame import bench_frame, lbs_skin
 from sim.deform_kernels import winding_above
 from sim.deformer import Deformer, SimParams, forward_kinematics
 
@@ -43,8 +42,8 @@ def body():
 
 
 @pytest.fixture(scope="module")
-def model(body):
-    return fit_body(body)
+def model(john_model):
+    return john_model
 
 
 @pytest.fixture(scope="module")

@@ -40,10 +40,8 @@ from exports.scene_mesh import SceneMesh
 from exports.stage_reader import StageReader
 from exports.usd_static import StageStatic
 from exports.usd_writer import UsdAnimationWriter
-from fitting.fit import fit_body
-from scenes.body import builtin_body
 from scenes.errors import InputError
-from sim.commands import preview
+from sim.app.commands import preview
 
 #: Silhouette area against the analytic disc (the issue's bound); the icosphere's inscribed
 #: polytope alone is ~0.05 % smaller.
@@ -137,8 +135,8 @@ def sphere_scene():
 
 
 @pytest.fixture(scope="module")
-def model():
-    return fit_body(builtin_body("john"))
+def model(john_model):
+    return john_model
 
 
 @pytest.fixture(scope="module")

@@ -10,19 +10,20 @@ import argparse
 import time
 from pathlib import Path
 
+from exports.contact_sheet import contact_sheet, write_png
+from exports.render import fit_picture, render_stage_frames
 from scenes.errors import InputError
+from scenes.mocap import WALK
+from sim.app.animate import animate
+from sim.app.commands.animate import quality_report
+from sim.app.commands.outputs import check_output
+from sim.app.commands.progress import Progress
+from sim.app.models import resolve_model
+from sim.app.warp_init import quiet_warp
 
 
 def run(args: argparse.Namespace) -> int:
-    from exports.contact_sheet import contact_sheet, write_png
-    from exports.render import fit_picture, render_stage_frames
     from fitting.criteria import format_criteria_table
-    from scenes.mocap import WALK
-    from sim.animate import animate
-    from sim.commands.animate import CACHE_FOLDER, format_floor, layer_table, resolve_model
-    from sim.commands.outputs import check_output
-    from sim.commands.progress import Progress
-    from sim.commands.runtime import quiet_warp
 
     out = Path(args.out)
     if out.exists() and not out.is_dir():
@@ -33,7 +34,7 @@ def run(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     print("anatomorph demo: john (MakeHuman) + CMU walk (subject 7, trial 1) -> USD", flush=True)
 
-    model, how, fit_path = resolve_model("john", out / CACHE_FOLDER)
+    model, how, fit_path = resolve_model("john")
     fit_s = time.perf_counter() - start
     print(f"\nfit: {how} ({fit_s:.1f} s) -> {fit_path}")
     for line in format_criteria_table(model.metadata["criteria"]).splitlines():
@@ -50,15 +51,7 @@ def run(args: argparse.Namespace) -> int:
         f"deform {s.get('deform', 0):.2f} s, write {s.get('write', 0):.2f} s "
         f"({result.ms_per_frame:.1f} ms per frame)"
     )
-    m = result.metrics
-    print(
-        f"deformation: skin volume |V/V0 - 1| mean {m['volume_mean_abs_dev']:.4f}, "
-        f"max {m['volume_max_abs_dev']:.4f}; RMS edge strain {m['strain_rms']:.4f}"
-    )
-    if result.floor:
-        print(format_floor(result.floor))
-    if result.layer_metrics:
-        print(layer_table(result.layer_metrics))
+    print(quality_report(result))
     first = result.first_frame
     frames = [first + round(i * (result.frames - 1) / 5) for i in range(6)]
     images = render_stage_frames(stage, frames, "side", 480, 360)

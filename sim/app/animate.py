@@ -15,8 +15,20 @@ from pathlib import Path
 
 import numpy as np
 
+from exports.usd_static import StageStatic
+from exports.usd_writer import LAYERS, UsdAnimationWriter
+from scenes.bvh import read_bvh
 from scenes.errors import InputError
+from scenes.versions import anatomorph_version
+from sim.app.driven import drive_clip, resolve_frames
+from sim.app.frame_loop import deformed_frames
+from sim.baselines import BASELINES, skinner_for
+from sim.deformer import Deformer, SimParams
+from sim.grounding import FloorStats
 from sim.layer_metrics import baseline_muscles, layer_rows, measure_layers
+from sim.metrics import mesh_volumes, unique_edges
+from sim.modes import check_mode
+from sim.retarget import RetargetError, retarget
 
 
 @dataclass
@@ -48,34 +60,6 @@ class AnimationResult:
         out = asdict(self)
         out["ms_per_frame"] = self.ms_per_frame
         return out
-
-
-def parse_frames(text: str | None, n_frames: int) -> tuple[int, int]:
-    """'A:B' (either side may be empty) -> (a, b) within a clip of `n_frames`; InputError
-    otherwise."""
-    if not text:
-        return 0, n_frames
-    a_text, sep, b_text = text.partition(":")
-    try:
-        a = int(a_text) if a_text.strip() else 0
-        b = int(b_text) if sep and b_text.strip() else (n_frames if sep else a + 1)
-    except ValueError:
-        raise InputError(f"--frames {text!r}: expected A:B with whole numbers") from None
-    check_frame_range(a, b, n_frames, f"--frames {text}")
-    return a, b
-
-
-def check_frame_range(a: int, b: int, n_frames: int, where: str) -> None:
-    """InputError unless 0 <= a < b <= n_frames, saying which way [a, b) is wrong."""
-    if a == b:
-        raise InputError(f"{where}: empty range (A:B takes frames A to B-1; B must exceed A)")
-    if a > b:
-        raise InputError(f"{where}: reversed range (A:B takes frames A to B-1; B must exceed A)")
-    if not (0 <= a and b <= n_frames):
-        raise InputError(
-            f"{where}: outside the clip, which has frames 0..{n_frames - 1} "
-            f"(A:B takes frames A to B-1)"
-        )
 
 
 #: The fastest the root may move between two frames, m/s (as the tracked drive's bound,
@@ -116,7 +100,6 @@ def mapping_warnings(moved, strict: bool = False) -> list[str]:
     """What the retargeting leaves out, one line each: BVH joints the name table does not
     know, and our segments that no BVH joint drives (they follow their parent rigidly).
     With `strict` these are errors (`sim.retarget.RetargetError`)."""
-    from sim.retarget import RetargetError
 
     names = moved.skeleton.names
     undriven = [names[j] for j in np.flatnonzero(np.asarray(moved.mapping.sources) < 0)]
@@ -136,21 +119,11 @@ def mapping_warnings(moved, strict: bool = False) -> list[str]:
     return lines
 
 
-def segment_motion(transforms, rest_rotations: np.ndarray, rest_heads: np.ndarray):
-    """Rigid motion of every segment from its rest pose, from world body frames.
-
-    Returns rotations (F, J, 3, 3) and translations (F, J, 3) with p_world = R p_rest + t."""
-    m = transforms.skinning_matrices(rest_rotations, rest_heads)
-    return m[..., :3, :3], m[..., :3, 3]
-
-
 class _RunningMetrics:
     """Skin volume ratio to rest and RMS edge strain over the frames of a run (the cheap
     metrics of `sim.metrics`, accumulated frame by frame so nothing is kept)."""
 
     def __init__(self, rest: np.ndarray, faces: np.ndarray) -> None:
-        from sim.metrics import mesh_volumes, unique_edges
-
         self._volume = mesh_volumes
         self.faces = faces
         self.edges = unique_edges(faces)
@@ -176,36 +149,38 @@ class _RunningMetrics:
         }
 
 
-def check_frame(state, frame: int, model) -> None:
-    """Raise `sim.drive.SimulationDiverged` naming the frame and the part (skin vertex or
-    muscle) if the deformed `state` holds a NaN or inf."""
-    for name, values, labels in (
-        ("skin", state.skin_points, None),
-        ("muscle slices", state.slice_axes, model.muscle_names),
-        ("muscle centres", state.slice_centres, model.muscle_names),
-    ):
-        bad = ~np.isfinite(values)
-        if bad.any():
-            from sim.drive import SimulationDiverged
+def _stopwatch(seconds: dict[str, float]) -> Callable[[str], None]:
+    """`lap(name)`: add the time since the previous lap (or since now) to `seconds[name]`."""
+    clock = time.perf_counter()
 
-            where = np.argwhere(bad)[0]
-            part = (
-                f"{name} vertex {where[0]}" if labels is None else f"{name} of {labels[where[0]]}"
-            )
-            raise SimulationDiverged(f"frame {frame}: NaN or inf in the {part}", frame, part)
+    def lap(name: str) -> None:
+        nonlocal clock
+        now = time.perf_counter()
+        seconds[name] = seconds.get(name, 0.0) + now - clock
+        clock = now
+
+    return lap
 
 
-def write_state(writer, static, frame: int, state) -> None:
-    """Write one `sim.deformer.DeformState` as USD frame `frame`: skin points, the muscle
-    surfaces (bulged and pressed under the skin), and each segment's bone transform."""
-    writer.write_frame(
-        frame,
-        state.skin_points,
-        muscle_points=state.muscle_points,
-        segment_xforms=static.segment_xforms_from_motion(
-            state.segment_rotations, state.segment_translations
-        ),
+def played_clip(model, motion_path, frames, mapping, rest_frame, fps, strict=False, warn=None):
+    """The BVH clip `motion_path` retargeted onto `model` (`sim.retarget.retarget`), cut to
+    `frames` ('A:B'; None: without its lead-in, the file's reference pose), checked
+    (`check_motion`) and resampled to `fps` (None keeps the clip's). Mapping warnings go to
+    `warn(line)` (errors with `strict`). Returns (the whole retargeted clip, the played
+    slice, (a, b) its clip frames, the stage frame of its first row)."""
+    whole = retarget(
+        read_bvh(motion_path), model.skeleton, mapping, rest_frame=rest_frame, strict=strict
     )
+    for line in mapping_warnings(whole, strict):
+        if warn is not None:
+            warn(line)
+    a, b = resolve_frames(whole, frames)
+    moved, first = whole.slice(a, b), a
+    check_motion(moved, a)
+    if fps is not None:
+        first = round(a * whole.frame_time * fps)
+        moved = moved.resample(fps)
+    return whole, moved, (a, b), first
 
 
 def animate(
@@ -236,38 +211,14 @@ def animate(
     `normals`: None (viewers compute them), "static" or "per_frame" (see exports.usd_writer).
     BVH joints that map to nothing and segments nothing drives go to `warn(line)` (errors with
     `strict`); a clip whose root jumps impossibly raises `ImpossibleMotion`."""
-    from exports.usd_static import StageStatic
-    from exports.usd_writer import LAYERS, UsdAnimationWriter
-    from scenes.bvh import read_bvh
-    from sim.api import drive_clip, resolve_frames
-    from sim.deformer import Deformer, SimParams
-    from sim.grounding import FloorStats
-    from sim.retarget import retarget
 
-    if mode not in ("kinematic", "tracked"):
-        raise InputError(f"--mode {mode!r}: expected kinematic or tracked")
+    check_mode(mode)
     params = (sim_params or SimParams()).validate()
     seconds: dict[str, float] = {}
-    clock = time.perf_counter()
-
-    def lap(name: str) -> None:
-        nonlocal clock
-        now = time.perf_counter()
-        seconds[name] = seconds.get(name, 0.0) + now - clock
-        clock = now
-
-    whole = retarget(
-        read_bvh(motion_path), model.skeleton, mapping, rest_frame=rest_frame, strict=strict
+    lap = _stopwatch(seconds)
+    whole, moved, (a, b), first = played_clip(
+        model, motion_path, frames, mapping, rest_frame, fps, strict, warn
     )
-    for line in mapping_warnings(whole, strict):
-        if warn is not None:
-            warn(line)
-    a, b = resolve_frames(whole, frames)  # without the clip's lead-in (its reference pose)
-    moved, first = whole.slice(a, b), a
-    check_motion(moved, a)
-    if fps is not None:
-        first = round(a * whole.frame_time * fps)
-        moved = moved.resample(fps)
     driven = drive_clip(model, moved, mode, first_frame=first)
     lap("drive")
 
@@ -275,7 +226,7 @@ def animate(
     static = StageStatic.from_fitted(model, rest_rotations=driven.rest_rotations)
     lap("setup")
     info = {
-        "anatomorph": _version(),
+        "anatomorph": anatomorph_version(),
         "motion": str(motion_path),
         "frames": f"{a}:{b}",
         "clip_fps": whole.fps,
@@ -301,18 +252,13 @@ def animate(
         normals=normals,
         layers=layers or LAYERS,
     ) as writer:
-        for i in range(count):
-            state = deformer.step(driven.rotations[i], driven.translations[i])
-            check_frame(state, first + i, model)
-            lap("deform")
+        for i, state, _ in deformed_frames(deformer, model, driven, writer, static, lap):
             running.add(state.skin_points)
             floor.add(state.skin_points, driven.support is None or bool(driven.support[i]))
             if i in rows:
                 layer_skins.append(state.skin_points)
                 muscles.append(state.muscle_points)
             lap("metrics")
-            write_state(writer, static, first + i, state)
-            lap("write")
             if progress:
                 progress(i + 1, count)
     lap("write")
@@ -340,8 +286,6 @@ def animate(
 def layer_comparison(model, driven, rows, skins, muscles, device: str = "cpu") -> dict:
     """`sim.layer_metrics` on the clip rows `rows` for ours (skins / muscles of those rows)
     and for usd-core LBS and DQS (the unpressed muscles against their skin)."""
-    from sim.baselines import UsdSkinner
-
     out = {}
     if len(rows) == 0:
         return out
@@ -349,17 +293,8 @@ def layer_comparison(model, driven, rows, skins, muscles, device: str = "cpu") -
     first = driven.first_frame
     out["anatomorph"] = measure_layers(model, skins, muscles, rot, trans, rows, first, device)
     plain = baseline_muscles(model, rot, trans, rows, device)
-    for name, method in (("lbs", "linear"), ("dqs", "dual_quaternion")):
-        skinner = UsdSkinner(model.skin_vertices, model.lbs_indices, model.lbs_weights, method)
+    for name in BASELINES:
+        skinner = skinner_for(model, name)
         base = [skinner.skin(rot[r], trans[r]) for r in rows]
         out[name] = measure_layers(model, base, plain, rot, trans, rows, first, device)
     return out
-
-
-def _version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("anatomorph")
-    except PackageNotFoundError:
-        return "unknown"

@@ -14,11 +14,11 @@ a benchmark that raises is reported as an error in the table and the JSON, and t
 exits 1 (after running the other targets). Missing a target is not an error: timings depend on
 the machine, which the report describes.
 
-Contract for the benchmarks of other modules (`sim.bench_frame.bench_frame`,
-`sim.bench_usd.bench_usd`): `fn(model, params, n_frames) -> dict` with a `FittedModel`,
+Contract for the benchmarks of other modules (`sim.app.bench_frame.bench_frame`,
+`sim.app.bench_usd.bench_usd`): `fn(model, params, n_frames) -> dict` with a `FittedModel`,
 `params=None` meaning the default parameters, and timings as keys ending in `_ms_per_frame`
 (or `_ms`, `_s`) plus optional `targets_ms_per_frame` / `targets_ms` dicts keyed by the stem,
-the shape `sim.bench_drive.bench_drive` returns. It is called once to warm up, then `repeats`
+the shape `sim.app.bench_drive.bench_drive` returns. It is called once to warm up, then `repeats`
 times; each timing's median is reported.
 """
 
@@ -39,8 +39,15 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from fitting.fit import FitParams, fit_body
 from scenes.atomic import write_text_atomic
+from scenes.body import builtin_body
 from scenes.errors import InputError
+from scenes.json_ready import json_ready
+from scenes.versions import package_versions
+from sim.app.bench_drive import bench_drive
+from sim.app.models import load_fit
+from sim.app.warp_init import quiet_warp
 
 FORMAT = "anatomorph-bench"
 FORMAT_VERSION = 1
@@ -84,12 +91,9 @@ class BenchContext:
     fitted: object | None = field(default=None, repr=False)
 
     def fitted_model(self):
-        """The body's FittedModel with default FitParams (fitted once, not timed)."""
+        """The body's FittedModel with default FitParams (fitted once and cached, not timed)."""
         if self.fitted is None:
-            from fitting.fit import fit_body
-            from scenes.body import builtin_body
-
-            self.fitted = fit_body(builtin_body(self.body))
+            self.fitted = load_fit(self.body)
         return self.fitted
 
 
@@ -177,7 +181,6 @@ _DRIVE_LABELS = {
 
 def _bench_drive(ctx: BenchContext, _module) -> dict:
     """Targets: kinematic <= 0.2 ms/frame, tracked <= 5 ms/frame on the walk clip."""
-    from sim.bench_drive import bench_drive
 
     bench_drive(ctx.body, frames=DRIVE_WARM_FRAMES, repeats=1)
     report = bench_drive(ctx.body, frames=ctx.drive_frames, repeats=ctx.repeats)
@@ -194,8 +197,6 @@ def _bench_drive(ctx: BenchContext, _module) -> dict:
 
 def _bench_fit(ctx: BenchContext, _module) -> dict:
     """Targets: whole warm fit <= 10 s; direct morphing >= 20x faster than the iterative one."""
-    from fitting.fit import FitParams, fit_body
-    from scenes.body import builtin_body
 
     body = builtin_body(ctx.body)
     methods = ("direct", "iterative")
@@ -310,19 +311,19 @@ BENCHMARKS: dict[str, Benchmark] = {
             "frame",
             "per-frame muscle and skin deformation (Warp)",
             functools.partial(_per_frame_bench, function="bench_frame"),
-            requires="sim.bench_frame",
+            requires="sim.app.bench_frame",
         ),
         Benchmark(
             "usd",
             "USD export of the animation",
             functools.partial(_per_frame_bench, function="bench_usd"),
-            requires="exports.bench_usd",
+            requires="sim.app.bench_usd",
         ),
         Benchmark(
             "skeleton",
             "a bare 50k-vertex scan: skeleton, digits and weights found, then fitted",
             _bench_skeleton,
-            requires="sim.bench_skeleton",
+            requires="sim.app.bench_skeleton",
         ),
     )
 }
@@ -354,7 +355,7 @@ def run_benchmark(bench: Benchmark, ctx: BenchContext) -> dict:
                 result["error"] = f"module {bench.requires} does not exist"
                 return result
         out = bench.run(ctx, module)
-        result["rows"], result["details"] = out["rows"], _plain(out.get("details", {}))
+        result["rows"], result["details"] = out["rows"], json_ready(out.get("details", {}))
         result["notes"] = list(out.get("notes", []))
     except Exception as exc:  # reported in the table; the other targets still run
         result["status"] = "error"
@@ -366,8 +367,6 @@ def run_benchmark(bench: Benchmark, ctx: BenchContext) -> dict:
 
 def machine_info() -> dict:
     """CPU model (/proc/cpuinfo), core counts, OS, Python and library versions."""
-    from importlib.metadata import PackageNotFoundError, version
-
     cpu = platform.processor() or platform.machine()
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -381,12 +380,7 @@ def machine_info() -> dict:
         usable = len(os.sched_getaffinity(0))
     except AttributeError:
         usable = os.cpu_count()
-    versions = {}
-    for dist in VERSIONED:
-        try:
-            versions[dist] = version(dist)
-        except PackageNotFoundError:
-            versions[dist] = None
+    versions = package_versions(VERSIONED)
     return {
         "cpu": cpu,
         "cores": os.cpu_count(),
@@ -408,7 +402,6 @@ def collect(
     """Run the named benchmarks; returns the JSON-ready report (see the module docstring).
 
     InputError for an unknown target or body, or repeats < 1 (nothing is run then)."""
-    from scenes.body import builtin_body
 
     unknown = [t for t in targets if t not in BENCHMARKS]
     if unknown:
@@ -481,25 +474,10 @@ def format_report(report: dict) -> str:
     return "\n".join(lines)
 
 
-def _plain(value):
-    """JSON-ready copy: numpy scalars/arrays to Python, tuples to lists, non-finite to None."""
-    if isinstance(value, dict):
-        return {str(k): _plain(x) for k, x in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(x) for x in value]
-    if hasattr(value, "tolist"):  # numpy array or scalar
-        return _plain(value.tolist())
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, Path):
-        return str(value)
-    return value
-
-
 def write_json(path: Path, report: dict) -> None:
     """Write `report` to `path` atomically (temporary file in the same folder, then rename)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    text = json.dumps(_plain(report), indent=1, allow_nan=False) + "\n"
+    text = json.dumps(json_ready(report), indent=1, allow_nan=False) + "\n"
     write_text_atomic(path, text)
 
 
@@ -508,7 +486,6 @@ def run(args: argparse.Namespace) -> int:
 
     Uses args.target, args.json, args.repeats, args.body and, when present, args.frames (a, b)
     for the drive clip. Returns 0, or 1 when a benchmark raised."""
-    from sim.commands.runtime import quiet_warp
 
     quiet_warp()
     target = getattr(args, "target", None) or "all"

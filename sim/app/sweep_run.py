@@ -1,10 +1,12 @@
 """Parameter sweeps: the Cartesian product of `SimParams` values on one fitted model and one clip,
 run in worker processes (or on a Dask cluster), with the LBS/DQS baselines beside every table.
 
-One sweep, `run_sweep(fit, motion, grid, output=OUT)`:
+This module runs them (the executors, the run records, `run_sweep`); `sim.app.sweep_plan` makes
+the plan and the keys, `sim.app.sweep_tables` the tables. One sweep,
+`run_sweep(fit, motion, grid, output=OUT)`:
 
 1. **Plan.** `grid` maps SimParams names to lists of values (`parse_grid` reads the CLI's
-   `--set name=v1,v2`; each value is converted and validated by `sim.commands.settings`, so a
+   `--set name=v1,v2`; each value is converted and validated by `sim.app.settings`, so a
    bad value stops the sweep before any work). Every run, and the two baselines, get a key: the
    first 16 hex digits of the SHA-256 of (method, the run's full SimParams, the fit file's
    SHA-256, the motion file's SHA-256, frames A:B, drive mode, anatomorph version).
@@ -25,7 +27,7 @@ One sweep, `run_sweep(fit, motion, grid, output=OUT)`:
    linear and dual quaternion). All runs are scored by `sim.metrics.run_metrics`.
 5. **Tables and plots.** OUT/results.csv and OUT/results.json (one row per run and per
    baseline: key, method, status, error, parameters, metrics, seconds) and OUT/plots/*.png
-   (`sim.plots`).
+   (`sim.app.plots`).
 
 Workers: `concurrent.futures.ProcessPoolExecutor` with the "spawn" start method (this process
 has Warp and MuJoCo loaded; forking a process with their threads is unsafe); `workers=1` runs in
@@ -50,311 +52,53 @@ CSV, null in the JSON.
 
 from __future__ import annotations
 
-import csv
-import dataclasses
+import asyncio
 import hashlib
-import io
-import itertools
 import json
 import math
+import multiprocessing
 import os
-import re
 import socket
+import tempfile
 import threading
 import time
 import traceback
-import uuid
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
+from fitting.anchoring import Anchors
+from fitting.fitted_model import load_fitted_model
+from scenes.atomic import write_text_atomic
 from scenes.errors import InputError
-from sim.api import (
-    BASELINE_METHODS,
-    DrivenClip,
+from scenes.json_ready import json_ready
+from sim.app.api import (
     clip_layer_metrics,
     clip_metrics,
     deform_clip,
-    drive_clip,
     model_anchors,
-    resolve_frames,
     skin_clip,
 )
+from sim.app.dask_jobs import CONNECT_TIMEOUT_S, cluster_results
+from sim.app.driven import DrivenClip, drive_clip
+from sim.app.plots import plot_sweep
+from sim.app.sweep_plan import (
+    FORMAT_NAME,
+    FORMAT_VERSION,
+    KEY_LENGTH,
+    METHOD_OURS,
+    STATUS_FAILED,
+    STATUS_OK,
+    RunSpec,
+    SweepPlan,
+    plan_sweep,
+)
+from sim.app.sweep_tables import write_tables
+from sim.app.warp_init import quiet_warp
+from sim.deformer import SimParams
 from sim.layer_metrics import layer_rows
-
-#: Name and version of the run records and results.json.
-FORMAT_NAME = "anatomorph-sweep"
-FORMAT_VERSION = 1
-#: Methods of a sweep's rows: ours, then the usd-core baselines.
-METHOD_OURS = "anatomorph"
-BASELINES = tuple(BASELINE_METHODS)
-STATUS_OK = "ok"
-STATUS_FAILED = "failed"
-#: Hex digits of a run key.
-KEY_LENGTH = 16
-MODES = ("kinematic", "tracked")
-
-
-# --- grid -------------------------------------------------------------------------------------
-
-
-def parse_grid(items: Sequence[str] | None) -> dict[str, list[str]]:
-    """The CLI's `--set name=v1,v2,...` items as {name: [text values]} (in the order given).
-
-    The NAME=VALUE split is `sim.commands.settings.parse_assignments`'s; the value is then
-    split at commas. InputError for an item without '=', an empty value list or a name given
-    twice.
-    """
-    from sim.commands.settings import parse_assignments
-
-    grid: dict[str, list[str]] = {}
-    for item in items or ():
-        ((name, text),) = parse_assignments([item]).items()
-        values = [v.strip() for v in text.split(",") if v.strip()]
-        if not values:
-            raise InputError(f"--set {item!r}: expected NAME=V1,V2,... with at least one value")
-        if name in grid:
-            raise InputError(f"--set {name}: given twice; list all its values in one --set")
-        grid[name] = values
-    return grid
-
-
-def expand_grid(base, grid: Mapping[str, Sequence]) -> tuple[dict[str, list], list]:
-    """Converted values and the Cartesian product of a grid over the dataclass `base`
-    (e.g. `SimParams()`).
-
-    Args:
-        base: parameter dataclass with `validate()`; fields not in `grid` keep its values.
-        grid: {field name: values}; a value is text (converted to the field's type as
-            `--set name=value` does, `sim.commands.settings.apply_settings`) or already of the
-            field's type. Repeated values are kept once.
-
-    Returns:
-        (varied, params): varied = {name: [typed values]} in the grid's order, params = the
-        validated dataclasses of every combination, the last name varying fastest.
-
-    Raises:
-        InputError: unknown name (the known ones listed), a value of the wrong type or out of
-            range (the field's `validate` message), a field that cannot be swept (dicts).
-    """
-    import typing
-
-    from sim.commands.settings import apply_settings
-
-    hints = typing.get_type_hints(type(base))
-    varied: dict[str, list] = {}
-    for name, values in grid.items():
-        kind = hints.get(name)
-        if kind is not None and typing.get_origin(kind) is dict:
-            raise InputError(f"--set {name}: a dictionary parameter cannot be swept")
-        typed: list = []
-        for value in values:
-            # Typed values go through their text too, so 1 and "1" give the same float 1.0
-            # (and the same run key).
-            text = value if isinstance(value, str) else str(value)
-            converted = getattr(apply_settings(base, {name: text}), name)
-            if converted not in typed:
-                typed.append(converted)
-        if not typed:
-            raise InputError(f"--set {name}: no values")
-        varied[name] = typed
-    names = list(varied)
-    params = [
-        dataclasses.replace(base, **dict(zip(names, combo, strict=True))).validate()
-        for combo in itertools.product(*(varied[n] for n in names))
-    ]
-    return varied, params
-
-
-# --- keys and hashes ----------------------------------------------------------------------------
-
-
-def file_sha256(path: str | os.PathLike) -> str:
-    """Hex SHA-256 of a file's bytes."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
-
-
-def anatomorph_version() -> str:
-    """The installed anatomorph version, or "unknown"."""
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("anatomorph")
-    except PackageNotFoundError:
-        return "unknown"
-
-
-def run_key(
-    method: str,
-    params: Mapping | None,
-    fit_sha256: str,
-    motion_sha256: str,
-    frames: tuple[int, int],
-    mode: str,
-    version: str,
-) -> str:
-    """KEY_LENGTH hex digits of SHA-256 over the canonical JSON of everything a run's result
-    depends on (`params`: the full SimParams as a dict, None for a baseline)."""
-    text = json.dumps(
-        {
-            "method": method,
-            "params": None if params is None else dict(params),
-            "fit": fit_sha256,
-            "motion": motion_sha256,
-            "frames": [int(frames[0]), int(frames[1])],
-            "mode": mode,
-            "anatomorph": version,
-        },
-        sort_keys=True,
-        separators=(",", ":"),
-    )
-    return hashlib.sha256(text.encode()).hexdigest()[:KEY_LENGTH]
-
-
-# --- plan ---------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class RunSpec:
-    """One run of a sweep.
-
-    Attributes:
-        key: `run_key`.  method: METHOD_OURS or a BASELINES name ("lbs", "dqs").
-        varied: {name: value} of the varied parameters (empty for a baseline).
-        params: the full SimParams as a dict (None for a baseline).
-        usd: path of the run's USD stage to write, or None.
-    """
-
-    key: str
-    method: str
-    varied: dict
-    params: dict | None
-    usd: str | None = None
-
-    @property
-    def label(self) -> str:
-        if self.method != METHOD_OURS:
-            return self.method.upper()
-        return ", ".join(f"{k}={_fmt(v)}" for k, v in self.varied.items()) or "defaults"
-
-
-@dataclass(frozen=True)
-class SweepPlan:
-    """Everything about a sweep that is known before any run (see `plan_sweep`)."""
-
-    output: Path
-    fit_path: Path
-    fit_sha256: str
-    motion_path: Path
-    motion_sha256: str
-    frames: tuple[int, int]
-    mode: str
-    version: str
-    base_params: dict
-    varied: dict[str, list]
-    runs: tuple[RunSpec, ...]
-    model_name: str
-
-    @property
-    def frames_text(self) -> str:
-        return f"{self.frames[0]}:{self.frames[1]}"
-
-    def run_path(self, key: str) -> Path:
-        return self.output / "runs" / f"{key}.json"
-
-
-def _fmt(value) -> str:
-    if isinstance(value, float):
-        return f"{value:g}"
-    return str(value)
-
-
-def _slug(varied: Mapping) -> str:
-    text = "_".join(f"{k}-{_fmt(v)}" for k, v in varied.items()) or "defaults"
-    return re.sub(r"[^A-Za-z0-9.+-]+", "_", text)[:80]
-
-
-def _load_model(fit: str | os.PathLike, cache_dir: Path):
-    """(model, fit file path): a .npz is loaded; a built-in body name is fitted once and
-    cached in CACHE (`sim.commands.animate.resolve_model`)."""
-    from sim.commands.animate import resolve_model
-
-    spec = str(fit)
-    if spec.endswith(".npz") and not Path(spec).is_file():
-        raise InputError(f"{spec}: no such fitted model file")
-    model, _, path = resolve_model(spec, cache_dir)
-    return model, path
-
-
-def plan_sweep(
-    fit: str | os.PathLike,
-    motion: str | os.PathLike,
-    grid: Mapping[str, Sequence] | None,
-    *,
-    output: str | os.PathLike,
-    base_params=None,
-    frames: str | tuple[int, int] | None = None,
-    mode: str = "kinematic",
-    usd: bool = False,
-    cache_dir: str | os.PathLike | None = None,
-):
-    """The sweep's runs and keys. Returns (plan, model, retargeted clip slice).
-
-    Args: as `run_sweep`.
-    """
-    from scenes.bvh import read_bvh
-    from sim.deformer import SimParams
-    from sim.retarget import retarget
-
-    if mode not in MODES:
-        raise InputError(f"--mode {mode!r}: expected kinematic or tracked")
-    output = Path(output)
-    if output.exists() and not output.is_dir():
-        raise InputError(f"{output}: exists and is not a folder")
-    motion_path = Path(motion)
-    if not motion_path.is_file():
-        raise InputError(f"{motion_path}: no such BVH file")
-    base = (base_params or SimParams()).validate()
-    varied, combos = expand_grid(base, grid or {})
-    cache = Path(cache_dir) if cache_dir is not None else output / "cache"
-    model, fit_path = _load_model(fit, cache)
-    whole = retarget(read_bvh(motion_path), model.skeleton)
-    a, b = resolve_frames(whole, frames)
-    fit_sha, motion_sha = file_sha256(fit_path), file_sha256(motion_path)
-    version = anatomorph_version()
-
-    def key(method, params):
-        return run_key(method, params, fit_sha, motion_sha, (a, b), mode, version)
-
-    runs = [RunSpec(key(name, None), name, {}, None) for name in BASELINES]
-    for params in combos:
-        p = dataclasses.asdict(params)
-        k = key(METHOD_OURS, p)
-        chosen = {n: p[n] for n in varied}
-        stage = str(output / "usd" / f"{_slug(chosen)}-{k}.usdc") if usd else None
-        runs.append(RunSpec(k, METHOD_OURS, chosen, p, stage))
-    plan = SweepPlan(
-        output=output,
-        fit_path=fit_path,
-        fit_sha256=fit_sha,
-        motion_path=motion_path,
-        motion_sha256=motion_sha,
-        frames=(a, b),
-        mode=mode,
-        version=version,
-        base_params=dataclasses.asdict(base),
-        varied=varied,
-        runs=tuple(runs),
-        model_name=model.name,
-    )
-    return plan, model, whole.slice(a, b)
-
 
 # --- one run ------------------------------------------------------------------------------------
 
@@ -391,11 +135,6 @@ class LoadedContext:
 
 def load_context(context: RunContext) -> LoadedContext:
     """Load the FittedModel (from fit_bytes when given, else fit_path) and the anchors."""
-    import tempfile
-
-    from fitting.anchoring import Anchors
-    from fitting.fitted_model import load_fitted_model
-    from sim.commands.runtime import quiet_warp
 
     quiet_warp()
     if context.fit_bytes is not None:
@@ -414,7 +153,6 @@ def execute_run(spec: RunSpec, loaded: LoadedContext) -> dict:
     """Run one `RunSpec` and return its outcome: {key, status, error, traceback, metrics,
     seconds, usd, host, pid}. An exception of the run (not KeyboardInterrupt) is caught and
     returned as status "failed" with "Type: message"."""
-    from sim.deformer import SimParams
 
     ctx = loaded.context
     start = time.perf_counter()
@@ -498,19 +236,6 @@ def _cluster_task(spec: RunSpec, context: RunContext) -> dict:
 # --- records ------------------------------------------------------------------------------------
 
 
-def _plain(value):
-    """JSON-ready copy: non-finite floats -> None, numpy scalars -> Python."""
-    if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_plain(v) for v in value]
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
-
-
 def make_record(plan: SweepPlan, spec: RunSpec, outcome: Mapping) -> dict:
     """The finished record of one run (what OUT/runs/KEY.json holds)."""
     return {
@@ -539,9 +264,7 @@ def make_record(plan: SweepPlan, spec: RunSpec, outcome: Mapping) -> dict:
 
 
 def write_record(path: Path, record: Mapping) -> None:
-    from scenes.atomic import write_text_atomic
-
-    write_text_atomic(path, json.dumps(_plain(record), indent=1) + "\n")
+    write_text_atomic(path, json.dumps(json_ready(record), indent=1) + "\n")
 
 
 def read_record(path: Path, key: str) -> dict | None:
@@ -653,7 +376,7 @@ def run_sweep(
         usd: also write each run's USD stage to OUT/usd/.
         cluster: address of a Dask distributed scheduler ("tcp://host:8786"); `workers` is
             then ignored.
-        cache_dir: where fits of built-in bodies are cached (default OUT/cache).
+        cache_dir: where fits of built-in bodies are cached (default `sim.app.cache`).
         plots: write the PNG plots.
         progress: progress(done, total) over the runs to compute.
         on_record: called with each finished record right after its file is written.
@@ -679,14 +402,7 @@ def run_sweep(
         cache_dir=cache_dir,
     )
     (plan.output / "runs").mkdir(parents=True, exist_ok=True)
-    records: dict[str, dict] = {}
-    pending: list[RunSpec] = []
-    for spec in plan.runs:
-        done = _is_done(plan, spec)
-        if done is None:
-            pending.append(spec)
-        else:
-            records[spec.key] = done
+    records, pending = _done_and_pending(plan)
     result = SweepResult(plan=plan, rows=[], skipped=list(records))
     if pending:
         context = _make_context(plan, model, moved, for_cluster=cluster is not None)
@@ -713,8 +429,6 @@ def run_sweep(
     result.rows = [records[s.key] for s in plan.runs]
     result.results_csv, result.results_json = write_tables(plan, result.rows)
     if plots:
-        from sim.plots import plot_sweep
-
         result.plots = plot_sweep(
             result.rows,
             plan.varied,
@@ -728,9 +442,20 @@ def run_sweep(
     return result
 
 
-def _make_context(plan: SweepPlan, model, moved, for_cluster: bool) -> RunContext:
-    from sim.commands.runtime import quiet_warp
+def _done_and_pending(plan: SweepPlan) -> tuple[dict[str, dict], list[RunSpec]]:
+    """The finished records of `plan`'s runs by key, and the runs still to compute."""
+    records: dict[str, dict] = {}
+    pending: list[RunSpec] = []
+    for spec in plan.runs:
+        done = _is_done(plan, spec)
+        if done is None:
+            pending.append(spec)
+        else:
+            records[spec.key] = done
+    return records, pending
 
+
+def _make_context(plan: SweepPlan, model, moved, for_cluster: bool) -> RunContext:
     quiet_warp()
     clip = drive_clip(model, moved, plan.mode, first_frame=plan.frames[0])
     carried = getattr(model, "anchors", None) is not None
@@ -769,9 +494,6 @@ def _run_local(
         for spec in pending:
             finished(spec, execute_run(spec, loaded))
         return []
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-    from concurrent.futures.process import BrokenProcessPool
 
     lost: list[tuple[RunSpec, str]] = []
     pool = ProcessPoolExecutor(
@@ -791,7 +513,7 @@ def _run_local(
                 continue
             finished(spec, outcome)
     except BaseException:
-        # Ctrl-C, SIGTERM (sim.commands.runtime.Terminated), an error: the runs in flight
+        # Ctrl-C, SIGTERM (sim.app.commands.runtime.Terminated), an error: the runs in flight
         # are given up (their records were never written, so a re-run does them) and the
         # workers stopped now rather than left computing.
         _stop_workers(pool)
@@ -814,13 +536,12 @@ def _stop_workers(pool) -> None:
 
 
 #: Seconds a `--cluster` address has to answer as a Dask scheduler.
-CLUSTER_TIMEOUT_S = 20.0
+CLUSTER_TIMEOUT_S = CONNECT_TIMEOUT_S
 
 
 def probe_scheduler(address: str, timeout_s: float = CLUSTER_TIMEOUT_S) -> None:
     """InputError unless a Dask scheduler answers at `address` within `timeout_s` (a
     `distributed.Client` would wait forever on a port that accepts and then says nothing)."""
-    import asyncio
 
     from distributed.core import rpc
 
@@ -857,135 +578,15 @@ def _run_cluster(
     pending: list[RunSpec],
     finished: Callable[[RunSpec, dict], None],
 ) -> list[tuple[RunSpec, str]]:
-    """The same runs on a Dask distributed scheduler at `address`."""
-    try:
-        from distributed import Client, as_completed
-    except ImportError:  # pragma: no cover - a project dependency
-        raise InputError("--cluster needs dask[distributed] installed") from None
-
-    try:
-        client = Client(address, timeout=f"{CLUSTER_TIMEOUT_S:g}s")
-    except (OSError, TimeoutError, ValueError) as exc:
-        raise InputError(f"--cluster {address}: cannot reach the Dask scheduler ({exc})") from None
+    """The same runs on a Dask distributed scheduler at `address`; returns the runs lost with
+    the reason (not recorded, so a re-run retries them)."""
     lost: list[tuple[RunSpec, str]] = []
-    session = uuid.uuid4().hex[:8]
-    try:
-        shared = client.scatter(context, broadcast=True, hash=False)
-        futures = client.map(
-            _cluster_task,
-            pending,
-            context=shared,
-            key=[f"anatomorph-run-{s.key}-{session}" for s in pending],
-        )
-        by_key = {f.key: s for f, s in zip(futures, pending, strict=True)}
-        for future in as_completed(futures):
-            spec = by_key[future.key]
-            try:
-                outcome = future.result()
-            except Exception as exc:  # KilledWorker, lost connection: not the run's fault
-                lost.append((spec, f"cluster: {type(exc).__name__}: {exc}; re-run to retry"))
-                continue
-            finished(spec, outcome)
-            future.release()
-    finally:
-        client.close()
+    keys = [f"anatomorph-run-{spec.key}" for spec in pending]
+    for spec, outcome, error in cluster_results(
+        address, _cluster_task, pending, keys, "context", context
+    ):
+        if error is not None:
+            lost.append((spec, f"cluster: {type(error).__name__}: {error}; re-run to retry"))
+            continue
+        finished(spec, outcome)
     return lost
-
-
-# --- tables -------------------------------------------------------------------------------------
-
-
-def metric_names(rows: Iterable[Mapping]) -> list[str]:
-    """Metric keys over all rows, in first-seen order."""
-    names: dict[str, None] = {}
-    for row in rows:
-        names.update(dict.fromkeys(row.get("metrics") or {}))
-    return list(names)
-
-
-def _csv_value(value) -> str:
-    if value is None:
-        return ""
-    if isinstance(value, float):
-        return repr(value) if math.isfinite(value) else ("nan" if math.isnan(value) else str(value))
-    return str(value)
-
-
-def write_tables(plan: SweepPlan, rows: list[dict]) -> tuple[Path, Path]:
-    """OUT/results.csv and OUT/results.json (atomic). CSV columns: key, method, label,
-    status, the varied parameters, the other SimParams fields, the metrics, seconds, usd,
-    error; baseline rows leave the parameters empty."""
-    from scenes.atomic import write_text_atomic
-
-    metrics = metric_names(rows)
-    varied = list(plan.varied)
-    others = [n for n in plan.base_params if n not in plan.varied]
-    header = ["key", "method", "label", "status", *varied, *others, *metrics, "seconds", "usd"]
-    header.append("error")
-    buf = io.StringIO()
-    writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(header)
-    for row in rows:
-        params = row.get("params") or {}
-        values = [row["key"], row["method"], row["label"], row["status"]]
-        values += [params.get(n) for n in varied + others]
-        values += [row["metrics"].get(m, math.nan) for m in metrics]
-        values += [row.get("seconds"), row.get("usd"), row.get("error")]
-        writer.writerow([_csv_value(v) for v in values])
-    csv_path = write_text_atomic(plan.output / "results.csv", buf.getvalue())
-    document = {
-        "format": FORMAT_NAME,
-        "format_version": FORMAT_VERSION,
-        "anatomorph": plan.version,
-        "model": plan.model_name,
-        "fit": str(plan.fit_path),
-        "fit_sha256": plan.fit_sha256,
-        "motion": str(plan.motion_path),
-        "motion_sha256": plan.motion_sha256,
-        "frames": plan.frames_text,
-        "mode": plan.mode,
-        "varied": plan.varied,
-        "base_params": plan.base_params,
-        "metrics": metrics,
-        "runs": [{k: v for k, v in row.items() if k != "traceback"} for row in rows],
-    }
-    json_path = write_text_atomic(
-        plan.output / "results.json", json.dumps(_plain(document), indent=1) + "\n"
-    )
-    return csv_path, json_path
-
-
-def summary_table(rows: Sequence[Mapping], metrics: Sequence[str] | None = None) -> str:
-    """A plain-text table of the rows (label, status, a few metrics) for the terminal."""
-    metrics = list(
-        metrics
-        or (
-            "volume_max_abs_dev",
-            "strain_rms",
-            "flipped_fraction",
-            "jitter_ratio",
-            "muscle_outside_share_max",
-            "muscle_outside_max_m",
-            "bone_outside_excess_max_m",
-            "self_intersections_max",
-            "sharp_fold_share_max",
-            "frame_median_ms",
-        )
-    )
-    head = ["run", "status", *metrics]
-    lines = [head]
-    for row in rows:
-        cells = [row["label"], row["status"]]
-        for m in metrics:
-            v = row["metrics"].get(m, math.nan)
-            if isinstance(v, str):
-                cells.append(v)
-                continue
-            cells.append("-" if not math.isfinite(v) else f"{v:.4g}")
-        lines.append(cells)
-    widths = [max(len(line[i]) for line in lines) for i in range(len(head))]
-    text = ["  ".join(c.ljust(w) for c, w in zip(line, widths, strict=True)) for line in lines]
-    for row in rows:
-        if row["status"] != STATUS_OK:
-            text.append(f"{row['label']}: {row.get('error')}")
-    return "\n".join(text)

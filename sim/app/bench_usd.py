@@ -17,12 +17,18 @@ which shows what the periodic saves avoid.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+
+from exports.usd_static import DEFAULT_N_AROUND, StageStatic
+from exports.usd_writer import DEFAULT_FLUSH_BYTES, UsdAnimationWriter
+from fitting.fitted_model import load_fitted_model
+from sim.app.models import load_fit
 
 #: Target: seconds for the writer itself to write 1,000 frames.
 TARGET_SECONDS_PER_1000 = 3.0
@@ -64,7 +70,6 @@ def _frame(model, static, ends, pose: np.ndarray) -> dict:
 
 def _run(model, static, path: Path, n: int, fps: float, **writer_kw) -> dict:
     """Write n frames to `path`; the writer's seconds, size and memory growth."""
-    from exports.usd_writer import UsdAnimationWriter
 
     off = np.asarray(model.site_offsets)
     ends = (model.sites[off[:-1]], model.sites[off[1:] - 1])
@@ -120,10 +125,11 @@ def bench_usd(
     """Time, size and memory of writing `n_frames` frames (module docstring).
 
     The positional order `(model, params, n_frames)` is the contract of `anatomorph bench`
-    (`sim.commands.bench`).
+    (`sim.app.commands.bench`).
 
     Args:
-        model: a `FittedModel` or a path to one; None: fit the built-in `john` (~10 s, untimed).
+        model: a `FittedModel` or a path to one; None: the built-in `john` (fitted once and
+            cached, untimed).
         params: the simulation parameters (`sim.deformer.SimParams` or a dict), only recorded in
             the stage's metadata: the writer's cost does not depend on them.
         n_frames: frames of the main run.
@@ -137,73 +143,40 @@ def bench_usd(
     Returns:
         A JSON-ready dict: ``write_s`` (writer seconds for the frames and close, main run),
         ``write_ms_per_frame``, ``static_s`` (authoring the static content),
-        ``targets_ms_per_frame`` ({"write": 3.0}, the issue's 3 s per 1,000 frames), ``mb``,
+        ``targets_ms_per_frame`` ({"write": 3.0}, the target, 3 s per 1,000 frames), ``mb``,
         ``rss_growth_mb``, ``points_per_frame``, ``runs`` (per run: frames, static_s, frames_s,
         close_s, write_s, write_cpu_s (process CPU time: less sensitive to a busy machine),
         ms_per_frame, saves, mb, rss_growth_mb) and ``meets_target``.
     """
-    import dataclasses
-
-    from exports.usd_static import DEFAULT_N_AROUND, StageStatic
-    from exports.usd_writer import DEFAULT_FLUSH_BYTES
 
     if not (isinstance(n_frames, int) and n_frames >= 1):
         raise ValueError(f"n_frames must be an integer >= 1, got {n_frames!r}")
     if model is None:
-        from fitting.fit import fit_body
-        from scenes.body import builtin_body
-
-        model = fit_body(builtin_body("john"))
+        model = load_fit("john")
     elif isinstance(model, str | os.PathLike):
-        from fitting.fitted_model import load_fitted_model
-
         model = load_fitted_model(model)
     if dataclasses.is_dataclass(params):
         params = dataclasses.asdict(params)
     static = StageStatic.from_fitted(model, n_around=n_around or DEFAULT_N_AROUND)
     flush = DEFAULT_FLUSH_BYTES if flush_bytes is None else flush_bytes
     suffix = ".usda" if usda else ".usdc"
-    tmp = None
-    if out_dir is None:
-        tmp = tempfile.TemporaryDirectory(prefix="anatomorph-bench-usd-")
-        folder = Path(tmp.name)
-    else:
-        folder = Path(out_dir)
+    tmp = tempfile.TemporaryDirectory(prefix="anatomorph-bench-usd-") if out_dir is None else None
+    folder = Path(tmp.name if tmp is not None else out_dir)
     kw = {"normals": normals, "metadata": {"bench": True, "parameters": params or {}}}
     runs = {}
+
+    def one(label: str, frames: int, flush_bytes: int | None) -> dict:
+        path = folder / f"bench_{label}{suffix}"
+        return _run(model, static, path, frames, fps, flush_bytes=flush_bytes, **kw)
+
     try:
         if memory and n_frames >= 100:
-            # Warm-up (imports, first allocations, page cache), not reported.
-            _run(model, static, folder / f"bench_warmup{suffix}", 10, fps, flush_bytes=flush, **kw)
+            one("warmup", 10, flush)  # imports, first allocations, page cache: not reported
             small = n_frames // 10
-            runs[f"{small}_frames"] = _run(
-                model,
-                static,
-                folder / f"bench_{small}{suffix}",
-                small,
-                fps,
-                flush_bytes=flush,
-                **kw,
-            )
-        main = runs[f"{n_frames}_frames"] = _run(
-            model,
-            static,
-            folder / f"bench_{n_frames}{suffix}",
-            n_frames,
-            fps,
-            flush_bytes=flush,
-            **kw,
-        )
+            runs[f"{small}_frames"] = one(str(small), small, flush)
+        main = runs[f"{n_frames}_frames"] = one(str(n_frames), n_frames, flush)
         if unflushed:
-            runs[f"{n_frames}_frames_unflushed"] = _run(
-                model,
-                static,
-                folder / f"bench_{n_frames}_unflushed{suffix}",
-                n_frames,
-                fps,
-                flush_bytes=None,
-                **kw,
-            )
+            runs[f"{n_frames}_frames_unflushed"] = one(f"{n_frames}_unflushed", n_frames, None)
         if not keep:
             for p in folder.glob(f"bench_*{suffix}"):
                 p.unlink()

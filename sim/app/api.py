@@ -3,7 +3,7 @@
 
 Example::
 
-    from sim.api import SimParams, load_fit, prepare_clip, run_clip, sweep
+    from sim.app import SimParams, load_fit, prepare_clip, run_clip, sweep
 
     model = load_fit("john.fit.npz")        # or load_fit("john"): fit a built-in body
     result = run_clip(model, "walk.bvh", SimParams(edge_stiffness=1.0), frames="1:61")
@@ -29,15 +29,29 @@ Points are metres in the canonical frame (Z up, facing -Y); times are seconds.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
+from exports.usd_static import StageStatic
+from exports.usd_writer import UsdAnimationWriter
+from fitting.anchoring import compute_anchors
+from scenes.bvh import read_bvh
 from scenes.errors import InputError
-from sim.deformer import SimParams
+from sim.app.driven import DrivenClip, drive_clip, resolve_frames
+from sim.app.frame_loop import deformed_frames
+from sim.app.models import resolve_model
+from sim.app.warp_init import quiet_warp
+from sim.baselines import BASELINES, skinner_for
+from sim.deformer import Deformer, SimParams
+from sim.layer_metrics import baseline_muscles, layer_rows, measure_layers
+from sim.metrics import run_metrics
+from sim.modes import check_mode
+from sim.retarget import retarget
 
 __all__ = [
     "BASELINE_METHODS",
@@ -55,120 +69,25 @@ __all__ = [
     "resolve_frames",
     "run_clip",
     "skin_clip",
-    "sweep",
 ]
 
 #: Baseline names -> `sim.baselines` skinning methods (usd-core `UsdSkel.SkinPoints`).
-BASELINE_METHODS = {"lbs": "linear", "dqs": "dual_quaternion"}
+BASELINE_METHODS = BASELINES
 
 
 def load_fit(fit: str | os.PathLike, cache_dir: str | os.PathLike | None = None):
     """A `FittedModel`: a .fit.npz file is loaded; a built-in body name (`anatomorph bodies`)
-    is fitted with default parameters, and cached in CACHE_DIR when `cache_dir` is given
-    (`sim.commands.animate.resolve_model`)."""
-    from fitting.fit import fit_body
-    from fitting.fitted_model import load_fitted_model
-    from scenes.body import BUILTIN_BODIES, builtin_body
-
+    is fitted with default parameters once and cached (in `cache_dir`, default the fit cache
+    of `sim.app.cache`; `sim.app.models.resolve_model`)."""
     spec = str(fit)
-    if spec.endswith(".npz"):
-        if not Path(spec).is_file():
-            raise InputError(f"{spec}: no such fitted model file")
-        return load_fitted_model(spec)
-    if cache_dir is not None:
-        from sim.commands.animate import resolve_model
-
-        return resolve_model(spec, Path(cache_dir))[0]
-    if spec not in BUILTIN_BODIES:
-        raise InputError(
-            f"{spec!r} is neither a fitted model (.npz) nor a built-in body "
-            f"({', '.join(BUILTIN_BODIES)})"
-        )
-    return fit_body(builtin_body(spec))
-
-
-def resolve_frames(motion, frames: str | tuple[int, int] | None) -> tuple[int, int]:
-    """Clip frames [a, b) of a `sim.retarget.RetargetedMotion` as `sim.animate.animate` plays
-    them: 'A:B' text or a pair; None = the whole clip without its lead-in (frame 0 when it is
-    the file's reference T- or A-pose, `sim.retarget.choose_rest`)."""
-    from sim.animate import check_frame_range, parse_frames
-
-    n = motion.n_frames
-    if isinstance(frames, tuple | list):
-        a, b = int(frames[0]), int(frames[1])
-        check_frame_range(a, b, n, f"frames {a}:{b}")
-        return a, b
-    a, b = parse_frames(frames, n)
-    if frames is None and n > motion.lead_in:
-        a = motion.lead_in
-    return a, b
-
-
-@dataclass(frozen=True, eq=False)
-class DrivenClip:
-    """A clip driven once on a fitted model: what every run of a sweep deforms.
-
-    Attributes:
-        rotations: (F, J, 3, 3), translations: (F, J, 3) segment motions from rest (metres):
-            a rest point p of segment j is at R p + t.
-        rest_rotations: (J, 3, 3) the segments' rest body frames (for USD bone transforms).
-        first_frame: clip frame of row 0.  fps: frames per second.  mode: the drive mode.
-        grounding: what `sim.grounding.ground_motion` did (JSON-ready; empty when not grounded).
-        support: (F,) bool frames where a foot carries the body (None when not grounded).
-    """
-
-    rotations: np.ndarray
-    translations: np.ndarray
-    rest_rotations: np.ndarray
-    first_frame: int
-    fps: float
-    mode: str
-    grounding: dict = field(default_factory=dict)
-    support: np.ndarray | None = None
-
-    @property
-    def n_frames(self) -> int:
-        return len(self.rotations)
-
-
-def drive_clip(
-    model, moved, mode: str = "kinematic", first_frame: int = 0, ground: bool = True
-) -> DrivenClip:
-    """Drive the retargeted clip slice `moved` on `model` (`sim.drive.drive`) and return the
-    segment motions (`sim.animate.segment_motion`). With `ground`, the clip is first put on the
-    floor (`sim.grounding.ground_motion`: a vertical shift per frame)."""
-    from sim.animate import segment_motion
-    from sim.articulated import articulated_from_fitted
-    from sim.drive import drive
-    from sim.grounding import ground_motion
-
-    grounding, support = {}, None
-    if ground:
-        moved, grounding, support = ground_motion(
-            moved, model.skin_vertices, model.lbs_indices, model.lbs_weights
-        )
-    art = articulated_from_fitted(model)
-    transforms = drive(art, moved, mode=mode, first_frame=first_frame)
-    rot, trans = segment_motion(transforms, art.rest_rotations, model.joint_heads)
-    fps = float(moved.fps)
-    if abs(fps - round(fps)) < 0.01:
-        fps = float(round(fps))  # CMU files store 0.0083333 s, meaning 120 fps
-    return DrivenClip(
-        rotations=np.ascontiguousarray(rot, dtype=np.float64),
-        translations=np.ascontiguousarray(trans, dtype=np.float64),
-        rest_rotations=np.asarray(art.rest_rotations, dtype=np.float64),
-        first_frame=int(first_frame),
-        fps=fps,
-        mode=mode,
-        grounding=grounding,
-        support=support,
-    )
+    if spec.endswith(".npz") and not Path(spec).is_file():
+        raise InputError(f"{spec}: no such fitted model file")
+    return resolve_model(spec, None if cache_dir is None else Path(cache_dir))[0]
 
 
 def model_anchors(model, device: str = "cpu"):
     """The model's skin anchors: `model.anchors` (stored in the fit file), or for a model
     without them `fitting.anchoring.compute_anchors(model)` (seconds)."""
-    from fitting.anchoring import compute_anchors
 
     carried = getattr(model, "anchors", None)
     return carried if carried is not None else compute_anchors(model, device=device)
@@ -196,10 +115,6 @@ def deform_clip(
         `sim.drive.SimulationDiverged` naming the clip frame. With `usd`, the frames are also
         written to that USD stage (nothing is left there on failure).
     """
-    import contextlib
-
-    from sim.animate import check_frame, write_state
-    from sim.deformer import Deformer
 
     deformer = Deformer(model, params, device=device, anchors=anchors)
     count, n_vertices = clip.n_frames, len(model.skin_vertices)
@@ -211,9 +126,6 @@ def deform_clip(
     with contextlib.ExitStack() as stack:
         writer = static = None
         if usd is not None:
-            from exports.usd_static import StageStatic
-            from exports.usd_writer import UsdAnimationWriter
-
             static = StageStatic.from_fitted(model, rest_rotations=clip.rest_rotations)
             writer = stack.enter_context(
                 UsdAnimationWriter(
@@ -224,17 +136,12 @@ def deform_clip(
                     metadata=usd_metadata,
                 )
             )
-        for i in range(count):
-            start = time.perf_counter()
-            state = deformer.step(clip.rotations[i], clip.translations[i])
-            seconds[i] = time.perf_counter() - start
-            check_frame(state, clip.first_frame + i, model)
+        for i, state, step_seconds in deformed_frames(deformer, model, clip, writer, static):
+            seconds[i] = step_seconds
             points[i] = state.skin_points
             anchored[i] = state.anchored_points
             if i in wanted:
                 muscles[i] = state.muscle_points
-            if writer is not None:
-                write_state(writer, static, clip.first_frame + i, state)
     if muscle_rows is not None:
         return points, anchored, seconds, [muscles[int(r)] for r in muscle_rows]
     return points, anchored, seconds
@@ -244,13 +151,9 @@ def skin_clip(model, clip: DrivenClip, method: str = "lbs") -> tuple[np.ndarray,
     """The `clip` skinned by usd-core with the model's `cmu_mb` weights (`sim.baselines`):
     method "lbs" (linear) or "dqs" (dual quaternion). Returns points (F, V, 3) float64 (m) and
     the wall time of each frame (F,) in seconds."""
-    from sim.baselines import UsdSkinner
-
-    if method not in BASELINE_METHODS:
-        raise ValueError(f"method must be one of {', '.join(BASELINE_METHODS)}, got {method!r}")
-    skinner = UsdSkinner(
-        model.skin_vertices, model.lbs_indices, model.lbs_weights, BASELINE_METHODS[method]
-    )
+    if method not in BASELINES:
+        raise ValueError(f"method must be one of {', '.join(BASELINES)}, got {method!r}")
+    skinner = skinner_for(model, method)
     points = np.empty((clip.n_frames, len(model.skin_vertices), 3))
     seconds = np.empty(clip.n_frames)
     for i in range(clip.n_frames):
@@ -263,7 +166,6 @@ def skin_clip(model, clip: DrivenClip, method: str = "lbs") -> tuple[np.ndarray,
 def clip_metrics(model, clip: DrivenClip, points, anchored=None, frame_seconds=None, device="cpu"):
     """`sim.metrics.run_metrics` of a clip's skin points (F, V, 3) on `model` (a dict of
     floats)."""
-    from sim.metrics import run_metrics
 
     return run_metrics(
         points,
@@ -285,7 +187,6 @@ def clip_layer_metrics(model, clip: DrivenClip, points, muscles=None, device="cp
     (F, V, 3) of the run, and `muscles` the muscle surface points of those frames (what
     `deform_clip(..., muscle_rows=...)` returns), or None for a skinning baseline (the
     unpressed muscles are measured against its skin)."""
-    from sim.layer_metrics import baseline_muscles, layer_rows, measure_layers
 
     rows = layer_rows(clip.n_frames)
     if muscles is None:
@@ -348,7 +249,6 @@ class Clip:
     ) -> RunResult:
         """Deform every frame with `params` (default SimParams()), optionally writing the USD
         stage `usd`, and score it. Raises `sim.drive.SimulationDiverged` on a NaN skin."""
-        from sim.layer_metrics import layer_rows
 
         params = (params or SimParams()).validate()
         rows = layer_rows(self.driven.n_frames)
@@ -405,12 +305,8 @@ def prepare_clip(
     """Read and retarget the BVH clip onto `model`, drive it once (`mode` "kinematic" or
     "tracked") over `frames` ('A:B' or (a, b); None: the whole clip without its rest frame),
     and anchor the skin once (`anchors`, default `model_anchors(model)`)."""
-    from scenes.bvh import read_bvh
-    from sim.commands.runtime import quiet_warp
-    from sim.retarget import retarget
 
-    if mode not in ("kinematic", "tracked"):
-        raise InputError(f"--mode {mode!r}: expected kinematic or tracked")
+    check_mode(mode)
     if not Path(motion_path).is_file():
         raise InputError(f"{motion_path}: no such BVH file")
     quiet_warp()
@@ -438,11 +334,3 @@ def run_clip(
         model, motion_path, frames=frames, mode=mode, anchors=anchors, device=device
     )
     return clip.run(params, keep_points=keep_points, usd=usd)
-
-
-def sweep(fit, motion, settings=None, *, output, **kwargs):
-    """A parameter sweep (`sim.sweep.run_sweep`): `settings` = {SimParams name: values};
-    returns a `sim.sweep.SweepResult` (rows, results_csv, results_json, plots, ...)."""
-    from sim.sweep import run_sweep
-
-    return run_sweep(fit, motion, settings, output=output, **kwargs)

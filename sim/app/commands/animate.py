@@ -1,5 +1,5 @@
 """`anatomorph animate`: play a BVH clip on a fitted model (or a built-in body, fitted first and
-cached next to the output) and write a USD stage."""
+cached, `sim.app.models`) and write a USD stage."""
 
 from __future__ import annotations
 
@@ -7,67 +7,26 @@ import argparse
 import json
 import sys
 import time
+from dataclasses import asdict
 from pathlib import Path
 
+from exports.contact_sheet import mp4_available, write_animation
+from exports.render import render_stage_frames
+from exports.usd_writer import LAYERS
+from scenes.atomic import write_text_atomic
 from scenes.errors import InputError
-from sim.commands.outputs import check_distinct, check_output
-
-#: Folder, beside a command's output, where fits of built-in bodies are cached.
-CACHE_FOLDER = ".anatomorph-cache"
-
-
-def cache_path(name: str, cache_dir: Path) -> Path:
-    """Where the default-parameter fit of the built-in body `name` is cached in `cache_dir`:
-    NAME-DIGEST.fit.npz, DIGEST from the fit parameters and the anatomorph version, so a cache
-    file is never replaced by a fit made with other parameters or another version."""
-    import hashlib
-    import json
-
-    from fitting.fit import FitParams, fit_params_json
-    from sim.sweep import anatomorph_version
-
-    text = json.dumps(
-        {"params": fit_params_json(FitParams()), "anatomorph": anatomorph_version()},
-        sort_keys=True,
-    )
-    return cache_dir / f"{name}-{hashlib.sha256(text.encode()).hexdigest()[:12]}.fit.npz"
-
-
-def resolve_model(spec: str, cache_dir: Path, progress=None):
-    """A FittedModel from a .npz path, or from a built-in body name (fitted with default
-    parameters and cached as `cache_path(NAME, cache_dir)`; an unreadable cache file is
-    refitted). Returns (model, how, path) with how in {"loaded", "cached", "fitted"} and path
-    the fit file."""
-    from fitting.fit import FitParams, fit_body, fit_params_json
-    from fitting.fitted_model import load_fitted_model
-    from fitting.npz_io import ContainerError
-    from scenes.body import BUILTIN_BODIES, builtin_body
-
-    if spec.endswith(".npz"):
-        return load_fitted_model(spec), "loaded", Path(spec)
-    if spec not in BUILTIN_BODIES:
-        raise InputError(
-            f"{spec!r} is neither a fitted model (.npz) nor a built-in body "
-            f"({', '.join(BUILTIN_BODIES)})"
-        )
-    cache = cache_path(spec, cache_dir)
-    wanted = fit_params_json(FitParams())
-    if cache.is_file():
-        try:
-            model = load_fitted_model(cache)
-            # A cache from before the skin's surface (quads, UVs) was kept is refitted.
-            fresh = model.surface is not None
-            if model.metadata.get("fit_params") == wanted and model.name == spec and fresh:
-                return model, "cached", cache
-        except ContainerError:
-            pass
-    model = fit_body(builtin_body(spec), FitParams(), progress=progress)
-    model.save(cache)
-    return model, "fitted", cache
+from sim.app.animate import animate
+from sim.app.commands.outputs import check_distinct, check_output
+from sim.app.commands.progress import Progress
+from sim.app.library import clip_paths, run_library
+from sim.app.models import resolve_model
+from sim.app.settings import apply_settings, parse_assignments
+from sim.app.warp_init import quiet_warp
+from sim.deformer import SimParams
 
 
 def output_paths(args: argparse.Namespace) -> dict[str, Path | None]:
-    """Every file `animate` will write, checked before any work (`sim.commands.outputs`)."""
+    """Every file `animate` will write, checked before any work (`sim.app.commands.outputs`)."""
     inputs = {"FIT_OR_BODY": args.model if str(args.model).endswith(".npz") else None}
     motion = args.motion if isinstance(args.motion, str) else args.motion[0]
     inputs |= {"--motion": motion, "--mapping": args.mapping}
@@ -79,8 +38,6 @@ def output_paths(args: argparse.Namespace) -> dict[str, Path | None]:
             args.summary_json, (".json",), inputs, "--summary-json"
         )
     if args.gif:
-        from exports.contact_sheet import mp4_available
-
         paths["--gif"] = check_output(args.gif, (".gif", ".mp4"), inputs, "--gif")
         if paths["--gif"].suffix == ".mp4" and not mp4_available():
             # written as a GIF of the same name (see exports.contact_sheet.write_animation)
@@ -90,12 +47,6 @@ def output_paths(args: argparse.Namespace) -> dict[str, Path | None]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sim.animate import animate
-    from sim.commands.progress import Progress
-    from sim.commands.runtime import quiet_warp
-    from sim.commands.settings import apply_settings, parse_assignments
-    from sim.deformer import SimParams
-
     motions = [args.motion] if isinstance(args.motion, str) else list(args.motion)
     if len(motions) > 1 or Path(motions[0]).is_dir():
         return run_library_command(args, motions)
@@ -108,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
     quiet_warp()
     start = time.perf_counter()
     folder = output.parent if str(output.parent) else Path(".")
-    model, how, fit_path = resolve_model(args.model, folder / CACHE_FOLDER)
+    model, how, fit_path = resolve_model(args.model)
     if how != "loaded":
         beside = folder / f"{args.model}.fit.npz"
         note = f"built-in body {args.model} fitted with default parameters ({how}: {fit_path})"
@@ -165,18 +116,8 @@ def run(args: argparse.Namespace) -> int:
             f"{crit['muscle_samples_in_skin']['fraction'] * 100:.2f} %, bone vertices inside "
             f"{inside:.2f} %"
         )
-    m = result.metrics
-    print(
-        f"deformation: skin volume |V/V0 - 1| mean {m['volume_mean_abs_dev']:.4f}, max "
-        f"{m['volume_max_abs_dev']:.4f}; RMS edge strain {m['strain_rms']:.4f}"
-    )
-    if result.floor:
-        print(format_floor(result.floor))
-    if result.layer_metrics:
-        print(layer_table(result.layer_metrics))
+    print(quality_report(result))
     if args.summary_json:
-        from scenes.atomic import write_text_atomic
-
         summary = {"written_by": "anatomorph", **result.as_dict()}
         write_text_atomic(paths["--summary-json"], json.dumps(summary, indent=1) + "\n")
     if args.gif:
@@ -189,11 +130,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def run_library_command(args: argparse.Namespace, motions: list[str]) -> int:
-    """Several clips onto one fit (`sim.library`): one stage per clip in the folder -o."""
-    from sim.commands.runtime import quiet_warp
-    from sim.commands.settings import apply_settings, parse_assignments
-    from sim.deformer import SimParams
-    from sim.library import clip_paths, run_library
+    """Several clips onto one fit (`sim.app.library`): one stage per clip in the folder -o."""
 
     folder = Path(args.output)
     if folder.suffix.lower() in (".usdc", ".usda", ".usd"):
@@ -218,7 +155,7 @@ def run_library_command(args: argparse.Namespace, motions: list[str]) -> int:
     quiet_warp()
     start = time.perf_counter()
     folder.mkdir(parents=True, exist_ok=True)
-    model, how, fit_path = resolve_model(args.model, folder / CACHE_FOLDER)
+    model, how, fit_path = resolve_model(args.model)
     where = f"cluster {args.cluster}" if args.cluster else f"{args.workers} worker(s)"
     print(f"{len(clips)} clips onto {model.name} ({how}) -> {folder}/, {where}")
     results = run_library(
@@ -240,10 +177,6 @@ def run_library_command(args: argparse.Namespace, motions: list[str]) -> int:
         f"{len(failed)} failed; wall {time.perf_counter() - start:.1f} s"
     )
     if args.summary_json:
-        from dataclasses import asdict
-
-        from scenes.atomic import write_text_atomic
-
         rows = [asdict(r) for r in results]
         write_text_atomic(args.summary_json, json.dumps(rows, indent=1) + "\n")
     if failed:
@@ -265,7 +198,6 @@ def parse_fps(value):
 
 def parse_layers(text: str) -> tuple[str, ...]:
     """--layers "skin,muscles,...": the names, checked; InputError otherwise."""
-    from exports.usd_writer import LAYERS
 
     names = tuple(x.strip() for x in str(text).split(",") if x.strip())
     bad = [x for x in names if x not in LAYERS]
@@ -286,8 +218,24 @@ def parse_rest_frame(text: str):
     raise InputError(f"--rest-frame {text!r}: expected auto, none or a frame number")
 
 
+def quality_report(result) -> str:
+    """What a run's stage is worth, as `animate` and `demo` print it: the skin's volume and
+    strain, the floor contact (`format_floor`) and the layer table (`layer_table`) of a
+    `sim.app.animate.AnimationResult`."""
+    m = result.metrics
+    lines = [
+        f"deformation: skin volume |V/V0 - 1| mean {m['volume_mean_abs_dev']:.4f}, max "
+        f"{m['volume_max_abs_dev']:.4f}; RMS edge strain {m['strain_rms']:.4f}"
+    ]
+    if result.floor:
+        lines.append(format_floor(result.floor))
+    if result.layer_metrics:
+        lines.append(layer_table(result.layer_metrics))
+    return "\n".join(lines)
+
+
 def format_floor(floor: dict) -> str:
-    """Summary lines of `sim.animate.AnimationResult.floor` (millimetres, m/s)."""
+    """Summary lines of `sim.app.animate.AnimationResult.floor` (millimetres, m/s)."""
     text = (
         f"floor: lowest skin point {1e3 * floor['lowest_min_m']:+.1f} to "
         f"{1e3 * floor['lowest_max_m']:+.1f} mm, more than 5 mm below on "
@@ -335,8 +283,6 @@ def layer_table(layers: dict) -> str:
 def write_gif(stage: Path, path: Path, first: int, count: int, fps: float, pictures: int = 24):
     """Render about `pictures` evenly spaced frames of `stage` into an animation at `path`
     (GIF; MP4 when imageio-ffmpeg is installed and the name ends in .mp4)."""
-    from exports.contact_sheet import write_animation
-    from exports.render import render_stage_frames
 
     step = max(1, count // pictures)
     frames = list(range(first, first + count, step))

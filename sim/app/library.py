@@ -18,11 +18,20 @@ from __future__ import annotations
 
 import hashlib
 import json
+import multiprocessing
+import tempfile
 import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
+from fitting.fitted_model import load_fitted_model
+from scenes.atomic import write_bytes_atomic
 from scenes.errors import InputError
+from scenes.versions import anatomorph_version
+from sim.app.animate import animate
+from sim.app.dask_jobs import cluster_results
+from sim.app.warp_init import quiet_warp
 
 #: customLayerData["anatomorph"] key holding a stage's library key.
 KEY_FIELD = "library_key"
@@ -61,8 +70,6 @@ def _sha256(path: Path) -> str:
 
 def library_key(fit_path: Path, clip: Path, options: dict) -> str:
     """SHA-256 of what a clip's stage depends on (module docstring)."""
-    from sim.animate import _version
-
     mapping = options.get("mapping")
     blob = json.dumps(
         {
@@ -70,7 +77,7 @@ def library_key(fit_path: Path, clip: Path, options: dict) -> str:
             "clip": _sha256(clip),
             "mapping": _sha256(Path(mapping)) if mapping and Path(mapping).is_file() else None,
             "options": options,
-            "version": _version(),
+            "version": anatomorph_version(),
         },
         sort_keys=True,
         default=str,
@@ -111,9 +118,6 @@ class ClipResult:
 def animate_clip(job: dict) -> ClipResult:
     """Worker: animate one clip (a picklable job dict from `run_library`); never raises for a
     bad clip or numerical trouble, it reports them."""
-    from fitting.fitted_model import load_fitted_model
-    from sim.animate import animate
-    from sim.commands.runtime import quiet_warp
 
     clip, output = Path(job["clip"]), Path(job["output"])
     start = time.perf_counter()
@@ -150,7 +154,6 @@ def animate_clip(job: dict) -> ClipResult:
 def cluster_clip(job: dict, fit_bytes: bytes) -> tuple[ClipResult, bytes | None]:
     """Dask task: `animate_clip` in a scratch folder of the worker from the fit's and the
     clip's bytes; returns the result and the stage's bytes (None on failure)."""
-    import tempfile
 
     with tempfile.TemporaryDirectory(prefix="anatomorph-clip-") as tmp:
         work = Path(tmp)
@@ -170,48 +173,19 @@ def cluster_clip(job: dict, fit_bytes: bytes) -> tuple[ClipResult, bytes | None]
 
 def _run_cluster(address: str, fit_path: Path, jobs: list[dict], note) -> None:
     """The clips on the Dask scheduler at `address`; stages written here as they come."""
-    import uuid
-
-    from distributed import Client, as_completed
-
-    from scenes.atomic import write_bytes_atomic
-
-    try:
-        client = Client(address, timeout="20s")
-    except (OSError, TimeoutError, ValueError) as exc:
-        raise InputError(f"--cluster {address}: cannot reach the Dask scheduler ({exc})") from None
-    session = uuid.uuid4().hex[:8]
-    try:
-        fit = client.scatter(fit_path.read_bytes(), broadcast=True, hash=False)
-        tasks = [job | {"clip_bytes": Path(job["clip"]).read_bytes()} for job in jobs]
-        futures = client.map(
-            cluster_clip,
-            tasks,
-            fit_bytes=fit,
-            key=[f"anatomorph-clip-{job['key'][:16]}-{session}" for job in jobs],
-        )
-        by_key = {f.key: job for f, job in zip(futures, jobs, strict=True)}
-        for future in as_completed(futures):
-            job = by_key[future.key]
-            try:
-                result, data = future.result()
-            except Exception as exc:  # KilledWorker, lost connection: not the clip's fault
-                note(
-                    ClipResult(
-                        job["clip"],
-                        job["output"],
-                        "failed",
-                        message=f"cluster: {type(exc).__name__}: {exc}; re-run to retry",
-                        exit_code=3,
-                    )
-                )
-                continue
-            if data is not None:
-                write_bytes_atomic(job["output"], data)
-            note(result)
-            future.release()
-    finally:
-        client.close()
+    tasks = [job | {"clip_bytes": Path(job["clip"]).read_bytes()} for job in jobs]
+    keys = [f"anatomorph-clip-{job['key'][:16]}" for job in jobs]
+    for task, outcome, error in cluster_results(
+        address, cluster_clip, tasks, keys, "fit_bytes", fit_path.read_bytes()
+    ):
+        if error is not None:
+            message = f"cluster: {type(error).__name__}: {error}; re-run to retry"
+            note(ClipResult(task["clip"], task["output"], "failed", message=message, exit_code=3))
+            continue
+        result, data = outcome
+        if data is not None:
+            write_bytes_atomic(task["output"], data)
+        note(result)
 
 
 def run_library(
@@ -225,7 +199,7 @@ def run_library(
     cluster: str | None = None,
 ) -> list[ClipResult]:
     """Animate every clip onto the fit at `fit_path` into `folder` (module docstring);
-    `options`: keyword arguments of `sim.animate.animate` (mode, frames, fps, ...); `report`
+    `options`: keyword arguments of `sim.app.animate.animate` (mode, frames, fps, ...); `report`
     gets one line per clip as it finishes; `cluster`: a Dask scheduler address
     ("tcp://host:8786") to run the clips on instead of local processes."""
     folder.mkdir(parents=True, exist_ok=True)
@@ -263,9 +237,6 @@ def run_library(
         for job in jobs:
             note(animate_clip(job))
     else:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-
         context = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
             futures = [pool.submit(animate_clip, job) for job in jobs]
