@@ -64,7 +64,7 @@ OFFSET_SMOOTHING_RATE = 0.5
 TRACK_STEPS = 8
 #: A muscle surface point whose tracked skin vertex is this much (m) further than at rest asks the
 #: skin's BVH for its closest point instead (`press_tracked`).
-TRACK_SLACK = 0.02
+TRACK_SLACK = 0.005
 #: Skin tangent planes each muscle surface point is kept under (`press_planes`).
 PRESS_PLANES = 4
 #: Bone tangent planes each skin vertex is kept outside of (`bone_planes`), the distance (m)

@@ -202,7 +202,7 @@ def press_tracked(
     c = clearance[i]
     reach = wp.sqrt(best)
     if reach > rest_distance[i] + slack:
-        hit = wp.mesh_query_point_no_sign(skin_mesh, x, reach + slack)
+        hit = wp.mesh_query_point(skin_mesh, x, reach + slack)
         if hit.result:
             f = hit.face
             closest = wp.mesh_eval_position(skin_mesh, f, hit.u, hit.v)
@@ -212,12 +212,11 @@ def press_tracked(
                 if corner == 0 or d < best:
                     best = d
                     v = u
-            a = skin[skin_faces[3 * f]]
-            normal = wp.cross(skin[skin_faces[3 * f + 1]] - a, skin[skin_faces[3 * f + 2]] - a)
-            if wp.length(normal) > 0.0:
-                normal = wp.normalize(normal)
-                if wp.dot(x - closest, normal) > 0.0:
-                    x = closest - c * normal
+            if hit.sign > 0.0:
+                a = skin[skin_faces[3 * f]]
+                normal = wp.cross(skin[skin_faces[3 * f + 1]] - a, skin[skin_faces[3 * f + 2]] - a)
+                if wp.length(normal) > 0.0:
+                    x = closest - c * wp.normalize(normal)
     nearest[i] = v
     normal = skin_normals[v]
     e = wp.dot(x - skin[v], normal) + c
