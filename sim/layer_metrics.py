@@ -11,10 +11,11 @@ measure each of those, per frame, with the worst frame and the worst place:
   the skin overlaps itself, covered twice, is inside).
 - **Muscles outside** (`muscle_containment`): share of muscle surface points deeper outside
   than `MUSCLE_OUTSIDE_THRESHOLD` (2 mm), and the deepest (m), per frame and per muscle group.
-- **Bones outside beyond rest** (`bone_containment`): per bone, its deepest outside vertex in
-  the frame minus its deepest outside vertex at rest (m, 0 when no deeper), so the parts of
-  the generic model that already stick out at rest (a jaw, a fingertip) do not hide what the
-  motion pushes out (a kneecap).
+- **Bones outside beyond rest** (`bone_containment`): per bone, the largest amount by which
+  one of its vertices is further outside the skin in the frame than that same vertex was at
+  rest (m, 0 when none is), so the parts of the generic model that already stick out at rest
+  (a jaw, a fingertip) are not counted, and do not hide what the motion pushes out elsewhere
+  on the same bone (a kneecap, a hip's trochanter).
 - **Self-intersection** (`self_intersections`): the number of pairs of skin triangles that
   share no vertex and intersect (one's edge crosses the other).
 - **Sharp folds** (`sharp_folds`): the total rest length of interior skin edges whose
@@ -265,8 +266,7 @@ class LayerMeter:
         rank = np.arange(len(bones)) - first
         self._bone_rows = np.flatnonzero(near & (rank % stride == 0))
         n_bones = len(self.bone_names)
-        self._rest_bone_out = np.zeros(n_bones)
-        np.maximum.at(self._rest_bone_out, self.bone_of_point, depth_out)
+        self._rest_bone_out = depth_out[self._bone_rows]
         self._rest_intersections = query.self_intersections()
         self._folds = FoldReference.from_rest(rest, self.faces)
         self._group_count = np.bincount(self.muscle_group, minlength=len(self.group_names))
@@ -316,9 +316,8 @@ class LayerMeter:
         trans = np.asarray(translations, dtype=np.float64)
         moved = np.einsum("nij,nj->ni", rot[seg], self.bone_points[rows]) + trans[seg]
         bdepth = query.outside_depths(moved)
-        per_bone = np.zeros(len(self.bone_names))
-        np.maximum.at(per_bone, self.bone_of_point[rows], bdepth)
-        excess = np.maximum(per_bone - self._rest_bone_out, 0.0)
+        excess = np.zeros(len(self.bone_names))
+        np.maximum.at(excess, self.bone_of_point[rows], bdepth - self._rest_bone_out)
         worse = excess > self._bone_excess
         self._bone_excess[worse] = excess[worse]
         self._bone_frame[worse] = frame

@@ -145,3 +145,30 @@ def test_pressing_keeps_the_muscles_under_the_skin_of_a_bent_knee(john_model):
     depth_out = outside_depths(pressed.skin_points, model.skin_faces, loose.muscle_points)
     assert (depth_in > 0.002).mean() < 0.5 * (depth_out > 0.002).mean()
     assert (depth_in > 0.002).mean() < 0.002
+
+
+def test_bone_excess_is_per_vertex_so_one_side_out_at_rest_hides_nothing():
+    """A small sphere bone that pokes 4 mm out of one side of a cube skin at rest, carried to
+    the opposite side: the same depth out by the bone's deepest vertex, but vertices that were
+    12 mm inside at rest are now out, which is what the metric reports."""
+    from sim.layer_metrics import LayerMeter
+
+    skin = trimesh.creation.box(extents=(0.06, 0.06, 0.06)).subdivide().subdivide()
+    bone = trimesh.creation.icosphere(subdivisions=3, radius=0.008)
+    points = bone.vertices + (0.026, 0.0, 0.0)
+    meter = LayerMeter(
+        rest_skin=skin.vertices,
+        faces=skin.faces,
+        muscle_group=np.zeros(1, dtype=np.int64),
+        group_names=("core",),
+        bone_points=points,
+        bone_of_point=np.zeros(len(points), dtype=np.int64),
+        bone_names=("ball",),
+        point_segment=np.zeros(len(points), dtype=np.int64),
+    )
+    still = np.eye(3)[None], np.zeros((1, 3))
+    meter.add(skin.vertices, np.zeros((1, 3)), *still, frame=0)
+    assert meter.frames[-1]["bone_outside_excess_max"] == pytest.approx(0.0, abs=1e-6)
+    meter.add(skin.vertices, np.zeros((1, 3)), np.eye(3)[None], np.array([[-0.052, 0, 0]]), 1)
+    assert meter.frames[-1]["bone_outside_excess_max"] == pytest.approx(0.004, abs=5e-4)
+    assert meter.result()["bone_outside_worst"] == "ball"
