@@ -103,7 +103,7 @@ def png_bytes(image: np.ndarray) -> bytes:
     from PIL.PngImagePlugin import PngInfo
 
     info = PngInfo()
-    info.add_text("Software", "anatomorph")  # marks the file as ours (sim.commands.outputs)
+    info.add_text("Software", "anatomorph")  # marks the file as ours (sim.app.commands.outputs)
     buf = io.BytesIO()
     Image.fromarray(_check_image(image, "image")).save(
         buf, format="PNG", optimize=False, pnginfo=info

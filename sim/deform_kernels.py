@@ -23,7 +23,7 @@ Per frame, in this order (`sim.deformer.Deformer.step` launches them):
    around each joint that gives the skin there its rest volume back (beyond the paper: rigid
    pieces hinged at a joint centre lose volume on the inside of the bend).
 
-`neighbour_sum` is not part of the frame: `sim.bench_frame` times it as the floor of one
+`neighbour_sum` is not part of the frame: `sim.app.bench_frame` times it as the floor of one
 Jacobi iteration (reading every neighbour once, nothing else).
 
 Every kernel takes flat typed arrays, inputs first and outputs last; each output element is

@@ -93,14 +93,13 @@ def test_the_tracked_vertex_walks_to_the_skin_that_slid_under_the_point():
 
 
 @pytest.mark.parametrize("pose", ["hip_flexion_110", "squat", "arms_overhead"])
-def test_deep_poses_keep_the_muscles_under_the_skin(pose):
+def test_deep_poses_keep_the_muscles_under_the_skin(pose, john_model):
     """The real body ramped into a deep pose: few muscle points more than 2 mm out, none far."""
-    from sim.api import load_fit
+    from sim.app.rom import pose_motion, select_poses
     from sim.deformer import Deformer
     from sim.layer_metrics import outside_depths
-    from sim.rom import pose_motion, select_poses
 
-    model = load_fit("john", cache_dir="out/test-cache")
+    model = john_model
     chosen = select_poses(pose)[0]
     deformer = Deformer(model)
     for share in np.linspace(0.0, 1.0, 7):
