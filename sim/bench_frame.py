@@ -99,7 +99,7 @@ def _gather_floor_ms(deformer, iterations: int, n_frames: int, device: str) -> f
     cmd = wp.launch(
         neighbour_sum,
         dim=deformer.n_vertices,
-        inputs=[deformer._anchored, deformer._adj_off, deformer._adj],
+        inputs=[deformer.data.anchored, deformer.model.adjacency_offsets, deformer.model.adjacency],
         outputs=[out],
         device=device,
         record_cmd=True,

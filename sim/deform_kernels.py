@@ -186,7 +186,7 @@ def action_lines(
     """Per muscle m (owning sites site_offsets[m]:site_offsets[m+1], at least 2): move its sites
     with their segments (`segment_point`), place its wrap sites (wrap_from >= 0: the sites
     wrap_from / wrap_to bound its span, site_segments is the joint, wrap_radius the rest
-    distance to its centre; see `sim.deformer.wrap_sites`), sample the site spline n_sub times
+    distance to its centre; see `sim.deform_model.wrap_sites`), sample the site spline n_sub times
     per span, and place its n_slices slices at arc-length fractions fractions[m*S:(m+1)*S]
     (increasing) of the sampled length. Frame columns (u, v, tangent): u starts as the origin
     segment's rotated rest u, carried onto the current start tangent by the minimal rotation,

@@ -5,7 +5,7 @@ rest, the muscle is pressed flat under it rather than passing through. `muscle_s
 every muscle's surface points in the stage layout (`exports.usd_static`: per muscle its origin,
 S rings of n points, its insertion) from the bulged slices and the moved sites, then presses each
 point below the tangent planes of a few skin vertices that were near it and above it at rest
-(`sim.deformer.press_planes`): a point closer than its clearance to such a plane, or beyond it,
+(`sim.deform_model.press_planes`): a point closer than its clearance to such a plane, or beyond it,
 moves along the plane's normal until it is the clearance inside. Several planes rather than
 one because the skin slides over the muscles: the plane of the one nearest vertex at rest
 tilts away in a crease and would let the muscle through. `press_tracked` then follows the skin

@@ -1,7 +1,7 @@
 """Which skin vertices each Jacobi relaxation iteration can move (static, built once per model).
 
 A skin vertex whose anchors all lie on one segment that moves rigidly every frame (a bone
-anchor of a segment without spread twist, `sim.deformer.TWIST_CHILDREN`) is carried rigidly with
+anchor of a segment without spread twist, `sim.deform_model.TWIST_CHILDREN`) is carried rigidly with
 that segment, and so is its anchored point. Its rest edges keep their rest lengths under that
 motion, so the Jacobi update of `sim.deform_kernels.relax_springs` leaves it where it is as
 long as all its neighbours are such vertices of the same segment and still at their anchored

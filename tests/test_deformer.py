@@ -387,7 +387,7 @@ def test_skipping_rigid_vertices_changes_only_rounding(model, anchors, walk):
         assert skip.skips_rigid and not every.skips_rigid
         assert every.relax_updates == params.iterations * every.n_vertices
         assert skip.relax_updates < 0.9 * every.relax_updates
-        never = np.setdiff1d(np.arange(skip.n_vertices), skip._active[-1].numpy())
+        never = np.setdiff1d(np.arange(skip.n_vertices), skip.model.active_sets[-1].numpy())
         assert len(never) > 1000  # the head, and the far side of hands and feet
         for r, t in zip(rots, trans, strict=True):
             a, b = skip.step(r, t), every.step(r, t)
@@ -425,7 +425,7 @@ def test_volume_regions_are_the_limb_joints_only(model):
     """The volume restoration's regions: the knee and elbow have skin around them, the neck
     and head none (restoring there inflated the face, `VOLUME_JOINTS`); without the mask every
     joint gets its region."""
-    from sim.deformer import VOLUME_JOINTS, joint_regions
+    from sim.deform_model import VOLUME_JOINTS, joint_regions
 
     names = list(model.joint_names)
     mask = np.isin(names, VOLUME_JOINTS)

@@ -10,7 +10,7 @@ def press(skin, faces, points, start, rest_distance, clearance=0.003, steps=8, s
     """Run `press_tracked` once; returns the pressed points and the tracked vertices."""
     import warp as wp
 
-    from sim.deformer import vertex_neighbours
+    from sim.deform_model import vertex_neighbours
 
     def arr(values, dtype):
         return wp.array(np.ascontiguousarray(values), dtype=dtype, device="cpu")

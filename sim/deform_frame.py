@@ -1,0 +1,481 @@
+"""The kernel launches of one deformation frame over a `sim.deform_model.DeformModel` and its
+`sim.deform_data.DeformData`, in the order of `sim.deform_kernels`.
+
+Each function launches (or records, with `record=True`, for `wp.Launch.launch` every frame) one
+stage. A recorded launch keeps the values it was given: `record_frame` bakes the step
+parameters in, so a change of them needs a new recording.
+"""
+
+from __future__ import annotations
+
+from sim.deform_model import BONE_PLANES, PRESS_PLANES
+
+#: Weight of the neighbours' mean in each offset smoothing step (`SimParams.offset_smoothing`).
+OFFSET_SMOOTHING_RATE = 0.5
+#: Moves per frame of each muscle surface point's nearest skin vertex (`press_tracked`).
+TRACK_STEPS = 8
+#: A muscle surface point whose tracked skin vertex is this much (m) further than at rest asks the
+#: skin's BVH for its closest point instead (`press_tracked`).
+TRACK_SLACK = 0.02
+#: Newton steps of the volume-keeping bulge factor (`sim.deform_kernels.bulge_factors`).
+BULGE_NEWTON_STEPS = 4
+
+
+def launch_action_lines(model, data, twist_share: float, record: bool = False):
+    """The action lines, their slice frames and lengths (`sim.deform_kernels.action_lines`)."""
+    import warp as wp
+
+    from sim.deform_kernels import action_lines
+
+    return wp.launch(
+        action_lines,
+        dim=model.n_muscles,
+        inputs=[
+            model.rest_sites,
+            model.site_segments,
+            model.site_offsets,
+            data.rot,
+            data.trans,
+            model.seg_heads,
+            model.seg_axes,
+            model.seg_inv_len,
+            data.twist,
+            model.wrap_from,
+            model.wrap_to,
+            model.wrap_radius,
+            model.fractions,
+            model.start_t,
+            model.start_u,
+            model.end_t,
+            model.end_u,
+            float(twist_share),
+            model.n_slices,
+            model.curve_samples,
+        ],
+        outputs=[
+            data.sites,
+            data.curve_points,
+            data.curve_frames,
+            data.lengths,
+            data.end_t,
+            data.end_u,
+            *data.curve_samples,
+        ],
+        device=model.device,
+        record_cmd=record,
+    )
+
+
+def launch_bulge_factors(model, data, gain: float, min_area_scale: float, record: bool = False):
+    """Each muscle's unbulged slices, volume and bulge factor (`bulge_factors`)."""
+    import warp as wp
+
+    from sim.deform_kernels import bulge_factors
+
+    return wp.launch(
+        bulge_factors,
+        dim=model.n_muscles,
+        inputs=[
+            data.curve_points,
+            data.curve_frames,
+            data.sites,
+            model.site_offsets,
+            model.local_c,
+            model.local_a0,
+            model.local_a1,
+            model.belly,
+            model.rest_volumes,
+            float(gain),
+            float(min_area_scale),
+            model.n_slices,
+            BULGE_NEWTON_STEPS,
+        ],
+        outputs=[
+            data.scratch_c,
+            data.scratch_a0,
+            data.scratch_a1,
+            data.beta,
+            data.volumes,
+        ],
+        device=model.device,
+        record_cmd=record,
+    )
+
+
+def launch_region_volumes(model, data, x, record: bool = False) -> list:
+    """The skin volume of every joint region of skin points x (`region_volumes`)."""
+    import warp as wp
+
+    from sim.deform_kernels import face_geometry, region_volumes
+
+    faces = wp.launch(
+        face_geometry,
+        dim=model.n_faces,
+        inputs=[x, model.faces],
+        outputs=[data.centroids, data.area_vectors],
+        device=model.device,
+        record_cmd=record,
+    )
+    volumes = wp.launch(
+        region_volumes,
+        dim=model.n_joints,
+        inputs=[
+            data.centroids,
+            data.area_vectors,
+            *model.region,
+            data.rot,
+            data.trans,
+            model.seg_heads,
+        ],
+        outputs=[data.region_volumes],
+        device=model.device,
+        record_cmd=record,
+    )
+    return [faces, volumes]
+
+
+def launch_bone_clearance(model, data, skin, record: bool = False) -> list:
+    """The bone clearance of skin points `skin`, in place (none without bone planes)."""
+    import warp as wp
+
+    from sim.press_kernels import bone_clearance
+
+    if model.bone_active is None:
+        return []
+    return [
+        wp.launch(
+            bone_clearance,
+            dim=len(model.bone_active),
+            inputs=[
+                model.bone_active,
+                model.bone_points,
+                model.bone_normals,
+                model.bone_point_segments,
+                data.rot,
+                data.trans,
+                model.bone_slots,
+                model.bone_limit,
+                BONE_PLANES,
+            ],
+            outputs=[skin],
+            device=model.device,
+            record_cmd=record,
+        )
+    ]
+
+
+def launch_muscle_surface(model, data, skin, press: bool, record: bool = False) -> list:
+    """The skin normals and the muscle surfaces, pressed under the skin when `press` (the
+    tracked press builds the skin's BVH over `skin`, copying the rest skin into it first)."""
+    import warp as wp
+
+    from sim.press_kernels import muscle_surface, press_tracked, vertex_normals
+
+    normals = wp.launch(
+        vertex_normals,
+        dim=model.n_vertices,
+        inputs=[skin, model.faces, *model.vert_faces],
+        outputs=[data.skin_normals],
+        device=model.device,
+        record_cmd=record,
+    )
+    surface = wp.launch(
+        muscle_surface,
+        dim=len(data.muscle_points),
+        inputs=[
+            data.slice_c,
+            data.slice_a0,
+            data.slice_a1,
+            data.sites,
+            model.site_offsets,
+            model.ring_cos,
+            model.ring_sin,
+            skin,
+            data.skin_normals,
+            model.press_vertices,
+            model.clearance,
+            model.n_slices,
+            PRESS_PLANES,
+            int(press),
+        ],
+        outputs=[data.muscle_points],
+        device=model.device,
+        record_cmd=record,
+    )
+    if not press:
+        return [normals, surface]
+    # Its points are this skin buffer, refitted before each press (`step`); the tree is
+    # built once over the rest skin, which keeps it shallow for the poses near rest.
+    wp.copy(skin, model.rest_skin)
+    data.skin_mesh = wp.Mesh(points=skin, indices=model.faces)
+    tracked = wp.launch(
+        press_tracked,
+        dim=len(data.muscle_points),
+        inputs=[
+            skin,
+            data.skin_normals,
+            *model.neighbours,
+            model.faces,
+            *model.vert_faces,
+            model.press_vertices,
+            model.clearance,
+            model.rest_distance,
+            data.skin_mesh.id,
+            TRACK_SLACK,
+            PRESS_PLANES,
+            TRACK_STEPS,
+        ],
+        outputs=[data.nearest, data.muscle_points],
+        device=model.device,
+        record_cmd=record,
+    )
+    return [normals, surface, tracked]
+
+
+def launch_smoothing(model, data, steps: int) -> list:
+    """Recorded launches of the offset smoothing (`SimParams.offset_smoothing`): offsets of
+    the anchored skin from its linear blend skinning, `steps` Jacobi smoothing steps, and
+    the targets skinned + smoothed offsets, all over the vertices it can change."""
+    import warp as wp
+
+    from sim.deform_kernels import compose_targets, skinning_offsets, smooth_offsets
+
+    dev, n = model.device, len(model.smooth_set)
+    launches = [
+        wp.launch(
+            skinning_offsets,
+            dim=n,
+            inputs=[
+                model.smooth_set,
+                data.target,
+                model.rest_skin,
+                model.lbs_indices,
+                model.lbs_weights,
+                data.rot,
+                data.trans,
+                model.lbs_count,
+            ],
+            outputs=[data.skinned, data.offsets[0]],
+            device=dev,
+            record_cmd=True,
+        )
+    ]
+    for k in range(steps):
+        launches.append(
+            wp.launch(
+                smooth_offsets,
+                dim=n,
+                inputs=[
+                    model.smooth_set,
+                    data.offsets[k % 2],
+                    model.adjacency_offsets,
+                    model.adjacency,
+                    OFFSET_SMOOTHING_RATE,
+                ],
+                outputs=[data.offsets[(k + 1) % 2]],
+                device=dev,
+                record_cmd=True,
+            )
+        )
+    launches.append(
+        wp.launch(
+            compose_targets,
+            dim=n,
+            inputs=[model.smooth_set, data.skinned, data.offsets[steps % 2]],
+            outputs=[data.target],
+            device=dev,
+            record_cmd=True,
+        )
+    )
+    return launches
+
+
+def _record_bulge(model, data, p) -> list:
+    """The bulge stage: bulge factors, then the bulged slices and anchoring rectangles."""
+    import warp as wp
+
+    from sim.deform_kernels import bulge_slices
+
+    dev = model.device
+    bulge = [
+        launch_bulge_factors(model, data, p.bulge_gain, p.min_area_scale, record=True),
+        wp.launch(
+            bulge_slices,
+            dim=model.n_muscles * model.n_slices,
+            inputs=[
+                data.scratch_c,
+                data.scratch_a0,
+                data.scratch_a1,
+                data.sites,
+                model.site_offsets,
+                model.box_scales,
+                model.belly,
+                data.beta,
+                float(p.min_area_scale),
+                float(model.anchors.end_box_fraction),
+                model.n_slices,
+            ],
+            outputs=[
+                data.slice_c,
+                data.slice_a0,
+                data.slice_a1,
+                data.area,
+                data.rect_c,
+                data.rect_a,
+                data.rect_b,
+            ],
+            device=dev,
+            record_cmd=True,
+        ),
+    ]
+    return bulge
+
+
+def _record_anchor(model, data):
+    """The anchoring of the skin (`anchor_skin`)."""
+    import warp as wp
+
+    from sim.deform_kernels import anchor_skin
+
+    dev = model.device
+    anchor = wp.launch(
+        anchor_skin,
+        dim=model.n_vertices,
+        inputs=[
+            model.anchor_kinds,
+            model.anchor_indices,
+            model.anchor_coords,
+            model.anchor_weights,
+            data.rot,
+            data.trans,
+            model.seg_heads,
+            model.seg_axes,
+            model.seg_inv_len,
+            data.twist,
+            data.rect_c,
+            data.rect_a,
+            data.rect_b,
+            model.anchors.k_nearest,
+            model.n_slices,
+        ],
+        outputs=[data.anchored],
+        device=dev,
+        record_cmd=True,
+    )
+    return anchor
+
+
+def _record_relax(model, data, p, target) -> tuple[list, object]:
+    """The inertial prediction (with inertia) and the Jacobi iterations from `target`; returns
+    the launches and the buffer that holds the relaxed skin."""
+    import warp as wp
+
+    from sim.deform_kernels import predict_inertia, relax_springs
+
+    dev = model.device
+    relax = []
+    use_inertia = p.inertia > 0.0
+    if use_inertia:
+        relax.append(
+            wp.launch(
+                predict_inertia,
+                dim=model.n_vertices,
+                inputs=[data.previous, data.before, float(1.0 - p.damping)],
+                outputs=[data.predicted],
+                device=dev,
+                record_cmd=True,
+            )
+        )
+    predicted = data.predicted if use_inertia else target
+    current = target
+    for it in range(p.iterations):
+        out = data.relax_buffers[it % 2]
+        relax.append(
+            wp.launch(
+                relax_springs,
+                dim=len(model.active_sets[it]),
+                inputs=[
+                    model.active_sets[it],
+                    current,
+                    target,
+                    predicted,
+                    model.adjacency_offsets,
+                    model.adjacency,
+                    model.adjacency_rest_lengths,
+                    float(p.edge_stiffness),
+                    float(p.anchor_stiffness),
+                    float(p.inertia),
+                ],
+                outputs=[out],
+                device=dev,
+                record_cmd=True,
+            )
+        )
+        current = out
+    return relax, current
+
+
+def _record_volume(model, data, p, current, target) -> tuple[list, object]:
+    """The volume restoration of the relaxed skin `current` (none when off); returns the
+    launches and the buffer that holds the skin after it."""
+    import warp as wp
+
+    from sim.deform_kernels import restore_volume
+
+    dev = model.device
+    volume = []
+    if p.volume_restore > 0.0:
+        volume = launch_region_volumes(model, data, current, record=True)
+        out = (
+            data.relax_buffers[p.iterations % 2] if current is not target else data.relax_buffers[0]
+        )
+        volume.append(
+            wp.launch(
+                restore_volume,
+                dim=model.n_vertices,
+                inputs=[
+                    current,
+                    data.area_vectors,
+                    *model.vert_faces,
+                    *model.vert_region,
+                    data.region_volumes,
+                    model.rest_region_volumes,
+                    model.inv_denom,
+                    float(p.volume_restore),
+                ],
+                outputs=[out],
+                device=dev,
+                record_cmd=True,
+            )
+        )
+        current = out
+    return volume, current
+
+
+def record_frame(model, data, params) -> tuple[list, object]:
+    """The frame's kernel launches with step parameters `params` (`sim.deformer.SimParams`),
+    recorded (their arguments never change: the values of `params` are baked in and every
+    buffer is allocated up front), as (stage name, launches) pairs in order, and the array that
+    holds the final skin."""
+    p = params
+    bulge = _record_bulge(model, data, p)
+    anchor = _record_anchor(model, data)
+    # The relaxation's targets: the anchored skin, pushed off the bones, then smoothed (the
+    # smoothing spreads the push around).
+    smooth = launch_bone_clearance(model, data, data.target, record=True)
+    if p.offset_smoothing > 0:
+        smooth += launch_smoothing(model, data, p.offset_smoothing)
+    target = data.target if smooth else data.anchored
+    relax, current = _record_relax(model, data, p, target)
+    volume, current = _record_volume(model, data, p, current, target)
+    stages = [
+        ("action_lines", [launch_action_lines(model, data, p.twist_share, record=True)]),
+        ("bulge", bulge),
+        ("anchor", [anchor]),
+        ("smooth", smooth),
+        ("relax", relax),
+        ("volume", volume),
+        ("bones", launch_bone_clearance(model, data, current, record=True)),
+        ("press", launch_muscle_surface(model, data, current, p.press_muscles, record=True)),
+    ]
+    return stages, current
