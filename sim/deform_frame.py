@@ -3,7 +3,7 @@
 
 Each function launches (or records, with `record=True`, for `wp.Launch.launch` every frame) one
 stage. A recorded launch keeps the values it was given: `record_frame` bakes the step
-parameters in, so a change of them needs a new recording.
+parameters in, so a change of them needs a new recording (`sim.deformer.Deformer.params`).
 """
 
 from __future__ import annotations

@@ -41,7 +41,7 @@ cutting through bent joints (the long triceps lengthens 9.4 % instead of 7.5 % h
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -49,7 +49,7 @@ from fitting.resample import BELLY_PROFILES as _PROFILES
 from scenes.errors import InputError
 from sim.deform_data import DeformData
 from sim.deform_frame import record_frame
-from sim.deform_model import DeformModel
+from sim.deform_model import BUILD_OPTIONS, DeformModel, build_key
 
 #: The slice area profiles of a muscle belly (`fitting.resample.BELLY_PROFILES`).
 BELLY_PROFILES = tuple(_PROFILES)
@@ -67,8 +67,8 @@ class SimParams:
     muscle_clearance (the press planes' clearances). The others are step parameters:
     edge_stiffness, anchor_stiffness, bulge_gain, damping, inertia, twist_share,
     bone_twist_share, volume_restore, min_area_scale and press_muscles. The frame's launches are
-    recorded with their values baked in, so a `Deformer` keeps them too (a new one takes
-    others). Inertia and bone_twist_share also decide, with `skip_rigid`, which
+    recorded with their values baked in, so setting `Deformer.params` records the frame again
+    for the next step. Inertia and bone_twist_share also decide, with `skip_rigid`, which
     vertices the relaxation may skip: switching either between 0 and a positive value there
     is a build change too.
 
@@ -282,7 +282,7 @@ class Deformer:
             for the inertia term and the press's tracked vertices; `reset` forgets them.
 
     The frame's launches are recorded at the first `step` with the step parameters of
-    `params`.
+    `params`, and recorded again at the next step after `params` is set.
     """
 
     def __init__(
@@ -305,8 +305,28 @@ class Deformer:
 
     @property
     def params(self) -> SimParams:
-        """The SimParams the frame is built and recorded with (fixed for this Deformer)."""
+        """The SimParams of the next steps. Setting it changes the step parameters from the next
+        step on (the frame is recorded again); a change of a build option (`SimParams`) raises
+        InputError: it needs a new Deformer."""
         return self._params
+
+    @params.setter
+    def params(self, params: SimParams) -> None:
+        params = params.validate()
+        if build_key(params, self._skip_rigid) != self.model.build:
+            changed = [
+                f.name
+                for f in fields(SimParams)
+                if f.name in BUILD_OPTIONS
+                and getattr(params, f.name) != getattr(self._params, f.name)
+            ] or ["inertia or bone_twist_share between zero and positive"]
+            raise InputError(
+                f"sim parameter {changed[0]}: a build option, fixed once the Deformer is built "
+                "(make a new Deformer to change it)"
+            )
+        if params != self._params:
+            self._params = params
+            self._frame = None
 
     anchors = property(lambda self: self.model.anchors, doc="The model's `Anchors`.")
     n_muscles = property(lambda self: self.model.n_muscles, doc="M muscles.")

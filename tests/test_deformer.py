@@ -16,6 +16,7 @@ loop within 8 cm of the centre, signed shoelace sum oriented by the face normals
 from __future__ import annotations
 
 import itertools
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -374,6 +375,37 @@ def test_same_inputs_give_the_same_bits(model, anchors, walk):
             assert np.array_equal(s.skin_points, o.skin_points)
             assert np.array_equal(s.slice_centres, o.slice_centres)
             assert np.array_equal(s.slice_axes, o.slice_axes)
+
+
+def test_step_parameters_change_between_steps(model, anchors, walk):
+    """Step parameters set between steps act from the next step: after a reset, the same bits
+    as a Deformer built with them; a changed build option is refused, naming the field."""
+    rots, trans = walk
+    first = SimParams(inertia=0.5, damping=0.2)
+    second = replace(
+        first,
+        edge_stiffness=0.3,
+        bulge_gain=0.5,
+        damping=0.6,
+        volume_restore=0.5,
+        press_muscles=False,
+        twist_share=0.5,
+    )
+    changed = Deformer(model, first, anchors=anchors)
+    before = [changed.step(r, t) for r, t in zip(rots[:3], trans[:3], strict=True)]
+    changed.params = second
+    changed.reset()
+    after = [changed.step(r, t) for r, t in zip(rots[:3], trans[:3], strict=True)]
+    built = Deformer(model, second, anchors=anchors)
+    rebuilt = [built.step(r, t) for r, t in zip(rots[:3], trans[:3], strict=True)]
+    for a, b in zip(after, rebuilt, strict=True):
+        assert np.array_equal(a.skin_points, b.skin_points)
+        assert np.array_equal(a.muscle_points, b.muscle_points)
+    assert not np.array_equal(after[-1].skin_points, before[-1].skin_points)
+    for build_change, name in (({"iterations": 3}, "iterations"), ({"inertia": 0.0}, "inertia")):
+        with pytest.raises(InputError, match=name):
+            changed.params = replace(second, **build_change)
+    assert changed.params == second
 
 
 def test_skipping_rigid_vertices_changes_only_rounding(model, anchors, walk):
