@@ -16,6 +16,7 @@ loop within 8 cm of the centre, signed shoelace sum oriented by the face normals
 from __future__ import annotations
 
 import itertools
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -375,6 +376,37 @@ def test_same_inputs_give_the_same_bits(model, anchors, walk):
             assert np.array_equal(s.slice_axes, o.slice_axes)
 
 
+def test_step_parameters_change_between_steps(model, anchors, walk):
+    """Step parameters set between steps act from the next step: after a reset, the same bits
+    as a Deformer built with them; a changed build option is refused, naming the field."""
+    rots, trans = walk
+    first = SimParams(inertia=0.5, damping=0.2)
+    second = replace(
+        first,
+        edge_stiffness=0.3,
+        bulge_gain=0.5,
+        damping=0.6,
+        volume_restore=0.5,
+        press_muscles=False,
+        twist_share=0.5,
+    )
+    changed = Deformer(model, first, anchors=anchors)
+    before = [changed.step(r, t) for r, t in zip(rots[:3], trans[:3], strict=True)]
+    changed.params = second
+    changed.reset()
+    after = [changed.step(r, t) for r, t in zip(rots[:3], trans[:3], strict=True)]
+    built = Deformer(model, second, anchors=anchors)
+    rebuilt = [built.step(r, t) for r, t in zip(rots[:3], trans[:3], strict=True)]
+    for a, b in zip(after, rebuilt, strict=True):
+        assert np.array_equal(a.skin_points, b.skin_points)
+        assert np.array_equal(a.muscle_points, b.muscle_points)
+    assert not np.array_equal(after[-1].skin_points, before[-1].skin_points)
+    for build_change, name in (({"iterations": 3}, "iterations"), ({"inertia": 0.0}, "inertia")):
+        with pytest.raises(InputError, match=name):
+            changed.params = replace(second, **build_change)
+    assert changed.params == second
+
+
 def test_skipping_rigid_vertices_changes_only_rounding(model, anchors, walk):
     """Walk frames relaxed with and without `skip_rigid`: the same skin to 1e-5 m (float32
     rounding), far fewer vertex updates, and the vertices no iteration updates sit bit for bit
@@ -386,7 +418,7 @@ def test_skipping_rigid_vertices_changes_only_rounding(model, anchors, walk):
         assert skip.skips_rigid and not every.skips_rigid
         assert every.relax_updates == params.iterations * every.n_vertices
         assert skip.relax_updates < 0.9 * every.relax_updates
-        never = np.setdiff1d(np.arange(skip.n_vertices), skip._active[-1].numpy())
+        never = np.setdiff1d(np.arange(skip.n_vertices), skip.model.active_sets[-1].numpy())
         assert len(never) > 1000  # the head, and the far side of hands and feet
         for r, t in zip(rots, trans, strict=True):
             a, b = skip.step(r, t), every.step(r, t)
@@ -424,7 +456,7 @@ def test_volume_regions_are_the_limb_joints_only(model):
     """The volume restoration's regions: the knee and elbow have skin around them, the neck
     and head none (restoring there inflated the face, `VOLUME_JOINTS`); without the mask every
     joint gets its region."""
-    from sim.deformer import VOLUME_JOINTS, joint_regions
+    from sim.deform_model import VOLUME_JOINTS, joint_regions
 
     names = list(model.joint_names)
     mask = np.isin(names, VOLUME_JOINTS)

@@ -92,8 +92,8 @@ def violations() -> set[tuple[str, str]]:
 def test_the_parser_sees_imports_inside_functions_and_from_imports():
     """The import reader on modules whose imports are known: one inside a function, one
     `from sim import metrics` that names a module, one relative to nothing."""
-    deformer = imported_modules(MODULES["sim.deformer"], "sim.deformer")
-    assert {"sim.press_kernels", "sim.deform_kernels", "scenes.errors"} <= deformer
+    frame = imported_modules(MODULES["sim.deform_frame"], "sim.deform_frame")
+    assert {"sim.press_kernels", "sim.deform_kernels", "sim.deform_model"} <= frame
     cli = imported_modules(MODULES["sim.app.cli"], "sim.app.cli")
     assert "sim.app.commands.runtime" in cli
     assert layer("sim.app.cli") == "app" and layer("sim.articulated") == "sim"
