@@ -73,6 +73,37 @@ _FRAMES_RE = re.compile(r"^\s*frames\s*:\s*(\S*)\s*$", re.IGNORECASE)
 _FRAME_TIME_RE = re.compile(r"^\s*frame\s+time\s*:\s*(\S*)\s*$", re.IGNORECASE)
 
 
+def frame_range(start: int, stop: int | None, count: int, source: str) -> tuple[int, int]:
+    """Frames [start, stop) of a clip of `count` frames as indices 0 <= a < b <= count
+    (negative indices count from the end, `stop` None is the end); InputError naming `source`
+    if the range is empty or reaches outside the clip."""
+    stop = count if stop is None else stop
+    a = start + count if start < 0 else start
+    b = stop + count if stop < 0 else stop
+    if not (0 <= a < b <= count):
+        raise InputError(
+            f"{source}: frames {start}:{stop} are not a non-empty range inside "
+            f"the clip's {count} frames"
+        )
+    return a, b
+
+
+class FrameClock:
+    """Timing of a clip from its `frame_time` (s) and `n_frames`, for the clip classes."""
+
+    frame_time: float
+
+    @property
+    def fps(self) -> float:
+        """Frames per second, 1 / frame_time."""
+        return 1.0 / self.frame_time
+
+    @property
+    def times(self) -> np.ndarray:
+        """(F,) seconds of each frame from the clip's start."""
+        return np.arange(self.n_frames) * self.frame_time
+
+
 @dataclass(frozen=True, eq=False)
 class Motion:
     """A parsed BVH clip. Arrays are read-only.
@@ -160,15 +191,7 @@ class Motion:
 
         Raises InputError if the range is empty or reaches outside the clip.
         """
-        count = self.n_frames
-        stop = count if stop is None else stop
-        a = start + count if start < 0 else start
-        b = stop + count if stop < 0 else stop
-        if not (0 <= a < b <= count):
-            raise InputError(
-                f"{self.source}: frames {start}:{stop} are not a non-empty range inside "
-                f"the clip's {count} frames"
-            )
+        a, b = frame_range(start, stop, self.n_frames, self.source)
         return replace(self, values=self.values[a:b])
 
     # -- per-joint local transforms --------------------------------------------------------------

@@ -38,6 +38,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from scenes.bvh import FrameClock
 from scenes.frames import quat_wxyz_to_xyzw, quat_xyzw_to_wxyz
 from sim.articulated import TIMESTEP, ArticulatedBody, matrices_to_quats_wxyz
 from sim.modes import MODES
@@ -70,7 +71,7 @@ class SimulationExploded(SimulationError):
 
 
 @dataclass(frozen=True, eq=False)
-class SegmentTransforms:
+class SegmentTransforms(FrameClock):
     """World transforms of every segment on every frame.
 
     Attributes:
@@ -92,16 +93,6 @@ class SegmentTransforms:
     def n_frames(self) -> int:
         """F."""
         return int(self.positions.shape[0])
-
-    @property
-    def fps(self) -> float:
-        """Frames per second."""
-        return 1.0 / self.frame_time
-
-    @property
-    def times(self) -> np.ndarray:
-        """(F,) seconds from the clip's start."""
-        return np.arange(self.n_frames) * self.frame_time
 
     @property
     def quats_wxyz(self) -> np.ndarray:

@@ -50,7 +50,7 @@ from pathlib import Path
 
 import numpy as np
 
-from scenes.bvh import Motion, read_bvh
+from scenes.bvh import FrameClock, Motion, frame_range, read_bvh
 from scenes.errors import InputError
 from scenes.skeleton import Skeleton
 from sim.name_maps import BUILTIN_TABLES, NameTable, builtin_table, load_user_mapping, user_table
@@ -184,7 +184,7 @@ def _check_hierarchy(motion: Motion, skeleton: Skeleton, mapping: JointMapping) 
 
 
 @dataclass(frozen=True, eq=False)
-class RetargetedMotion:
+class RetargetedMotion(FrameClock):
     """A motion on our skeleton: per frame, each segment's world rotation relative to its rest
     pose and the root position.
 
@@ -229,16 +229,6 @@ class RetargetedMotion:
         return int(self.deltas.shape[0])
 
     @property
-    def fps(self) -> float:
-        """Frames per second."""
-        return 1.0 / self.frame_time
-
-    @property
-    def times(self) -> np.ndarray:
-        """(F,) seconds of each frame from the clip's start."""
-        return np.arange(self.n_frames) * self.frame_time
-
-    @property
     def aligned(self) -> np.ndarray:
         """(J,) bool: our bone has a BVH direction to follow (`direction_joint/end`)."""
         return (self.direction_joint >= 0) | (self.direction_end >= 0)
@@ -257,15 +247,7 @@ class RetargetedMotion:
 
     def slice(self, start: int, stop: int | None = None) -> RetargetedMotion:
         """Frames [start, stop) (negative indices count from the end); InputError if empty."""
-        count = self.n_frames
-        stop = count if stop is None else stop
-        a = start + count if start < 0 else start
-        b = stop + count if stop < 0 else stop
-        if not (0 <= a < b <= count):
-            raise InputError(
-                f"{self.source}: frames {start}:{stop} are not a non-empty range inside the "
-                f"clip's {count} frames"
-            )
+        a, b = frame_range(start, stop, self.n_frames, self.source)
         return dataclasses.replace(
             self,
             deltas=self.deltas[a:b],
