@@ -75,6 +75,7 @@ from exports.usd_static import (
 )
 from scenes.atomic import new_temporary
 from scenes.errors import InputError
+from scenes.versions import anatomorph_version
 
 if TYPE_CHECKING:
     from pxr import Sdf
@@ -88,16 +89,6 @@ LAYERS = ("skin", "muscles", "bones", "skeleton")
 _SUFFIXES = (".usdc", ".usd", ".usda")
 #: Rotation matrices further than this from orthonormal are refused (no scaled joints).
 _ORTHO_TOL = 1e-4
-
-
-def anatomorph_version() -> str:
-    """The installed anatomorph version, or "unknown"."""
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("anatomorph")
-    except PackageNotFoundError:
-        return "unknown"
 
 
 def to_usd_dictionary(value: Any) -> Any:

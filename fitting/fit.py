@@ -25,6 +25,8 @@ import numpy as np
 
 from fitting.anchoring import AnchorParams
 from scenes.errors import InputError
+from scenes.json_ready import json_ready
+from scenes.versions import package_versions
 
 MORPH_METHODS = ("direct", "iterative")
 STAGES = ("load", "scale", "resample", "morph", "criteria", "anchor")
@@ -269,13 +271,13 @@ def fit_body(
     metadata = {
         "fit_params": fit_params_json(params),
         "criteria": criteria,
-        "morph": _plain(morph.stats),
+        "morph": json_ready(morph.stats),
         "limit_names": list(morph.limit_names),
         "limit_counts": morph.counts(),
-        "bone_fit": _plain(bone_report),
+        "bone_fit": json_ready(bone_report),
         "stage_seconds": {k: round(v, 4) for k, v in times.items()},
         "body_map": dict(placement.body_map),
-        "versions": _versions(),
+        "versions": package_versions(),
         "macros": dict(body.macros),
         "lbs_weights": "painted" if body.lbs_painted else "nearest_bone",
     }
@@ -330,29 +332,4 @@ def fit_params_json(params: FitParams) -> dict:
     """The parameters as stored in a FittedModel's metadata (the anchoring's under
     "anchoring"), so that a cached fit made with other parameters or defaults is recognised as
     stale."""
-    return _plain(asdict(params))
-
-
-def _plain(value):
-    """JSON-ready copy: numpy scalars and arrays become Python numbers and lists."""
-    if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
-
-
-def _versions() -> dict[str, str]:
-    from importlib.metadata import PackageNotFoundError, version
-
-    out = {}
-    for dist in ("anatomorph", "musclemimic-models", "warp-lang", "mujoco", "numpy"):
-        try:
-            out[dist] = version(dist)
-        except PackageNotFoundError:
-            out[dist] = "unknown"
-    return out
+    return json_ready(asdict(params))

@@ -16,9 +16,10 @@ from scipy.spatial.transform import Rotation
 
 from exports.usd_static import StageStatic, muscle_group_color, vertex_normals
 from exports.usd_validate import validate_stage
-from exports.usd_writer import UsdAnimationWriter, anatomorph_version
+from exports.usd_writer import UsdAnimationWriter
 from scenes.errors import InputError
 from scenes.inside import signed_distance
+from scenes.versions import anatomorph_version
 
 FPS = 120.0
 N_FRAMES = 30
