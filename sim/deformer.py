@@ -20,22 +20,28 @@ Input of a frame: every segment's rigid motion from its rest pose, p_world = R_j
 3. anchoring: every skin vertex from its hexahedra and segments (`fitting.anchoring`); the
    segments in `sim.deform_model.TWIST_CHILDREN` spread their child's twist along their
    length, as the forearm turns with the hand;
-4. `iterations` Jacobi relaxations of the edge and anchor springs (plus inertia if asked), each
-   over the vertices it can move (`sim.relax_active`);
-5. volume restoration around the limb joints (`sim.deform_model.joint_regions`,
+4. smoothing: the skin is held off the kneecaps by its rest clearance (`bone_clearance`), and
+   the anchored skin's offsets from the skin's own linear blend skinning are smoothed
+   (`offset_smoothing`): the muscle bulges stay, the crinkles between vertices that follow
+   different muscle parts go;
+5. `iterations` Jacobi relaxations of the edge and anchor springs (plus inertia if asked), each
+   over the vertices it can move (`sim.relax_active`); the edge springs pull but never push,
+   since a spring that pushes buckles the skin on the inside of a bend;
+6. volume restoration around the limb joints (`sim.deform_model.joint_regions`,
    `VOLUME_JOINTS`), beyond the paper: rigid pieces hinged at a joint centre lose volume inside
    the bend, so each joint region's deficit is given back as a smooth offset along the skin
-   normals.
+   normals;
+7. the kneecap clearance again on the relaxed skin;
+8. the muscle press (`sim.press_kernels`): the muscle surfaces are built from the bulged
+   slices and kept under the skin, under the planes of the skin that covered them at rest and
+   of the skin nearest to them now.
 
-Measured on `john` at 120 degrees of flexion (material volume within 10 cm of the joint, as in
-tests/test_deformer.py; usd-core LBS 0.84 elbow, 0.79 knee): anchoring to joint-spanning muscle
-parts as well gives 0.80 / 0.79; skipping them (`fitting.anchoring`) 0.86 / 0.93; with the
-volume restoration 0.94 / 1.02 with the first defaults; with the current ones (2 cm anchor blend,
-painted skin weights on bone-only vertices, edge_stiffness 1) 0.94 / 0.98. A 90 degree wrist
-twist keeps 0.71 of the wrist cross-section without the twist spreading, 0.99 with it (now
-1.00; LBS 0.52). The wrap sites change these
-figures by less than 1 % (those parts are skipped); they keep the muscles themselves from
-cutting through bent joints (the long triceps lengthens 9.4 % instead of 7.5 % here).
+Why the muscle parts that span a joint are not anchored to and why the twist is spread: on
+john at 120 degrees of flexion (material volume within 10 cm of the joint, as
+`tests/test_deformer.py` measures it) anchoring to them collapses the elbow and the knee as
+LBS does, and a 90 degree wrist twist without the spreading keeps 0.71 of the wrist's
+cross-section. The figures now: elbow 0.931, knee 1.088, wrist 1.009 (usd-core LBS 0.842,
+0.785, 0.522). The wrap sites keep the muscles themselves from cutting through bent joints.
 """
 
 from __future__ import annotations
