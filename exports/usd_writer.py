@@ -222,7 +222,10 @@ class UsdAnimationWriter:
         flush_bytes: int | None = DEFAULT_FLUSH_BYTES,
         layers: tuple[str, ...] | list[str] = LAYERS,
     ) -> None:
-        from pxr import Sdf
+        # All of usd-core's Python modules are loaded before the temporary file exists: USD
+        # loads some lazily (Kind, on opening the stage), and a signal that lands inside that
+        # load makes usd-core print a traceback over our one-line message.
+        from pxr import Kind, Sdf, Usd, UsdGeom, UsdShade, UsdSkel, Vt  # noqa: F401
 
         layers = tuple(layers)
         unknown = [x for x in layers if x not in LAYERS]
