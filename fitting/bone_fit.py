@@ -365,6 +365,10 @@ def correct_maps(
         `SAMPLE_STRIDE` (default: every SAMPLE_STRIDE-th point); the final check covers all.
     Returns the corrected maps and a JSON-ready report: per-map corrections and outside counts,
     overall inside fractions before/after, iterations, query counts, seconds.
+
+    Long because the iterations share their state (the maps, the sampled points, the Warp
+    scene, the running report) and read as one loop; the steps that stand alone are functions
+    of their own (`_jacobian_rows`, `_solve_step`, `_apply_theta`, `_check`).
     """
     t_start = time.perf_counter()
     points = np.asarray(points, dtype=np.float64)

@@ -189,6 +189,10 @@ def fit_body(
 
     `progress(stage_name)` is called as each stage starts. Stage times (seconds) and every
     criterion end up in `model.metadata`.
+
+    Long because it is the pipeline itself, one stage after another (correspondence, scaling,
+    resampling, morphing, bones, criteria, anchoring), each a call into its module; reading it
+    top to bottom is reading the method.
     """
     from fitting.anchoring import compute_anchors
     from fitting.bone_fit import fit_bones_inside

@@ -435,7 +435,11 @@ def _direct(
     axes1,
     delta_s: float,
 ):
-    """Direct method on the flattened slices (N,) and their rays (N, n): k (N,), limit (N,)."""
+    """Direct method on the flattened slices (N,) and their rays (N, n): k (N,), limit (N,).
+
+    Long because it is one pass of several kernel launches over shared device buffers (the
+    ray hits, the per-slice limits and which limit stopped each slice); split, each piece would
+    take and return most of them."""
     n_slices, n = lengths.shape
     ids = np.flatnonzero(alive)
     k = np.zeros(n_slices)
