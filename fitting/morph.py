@@ -437,9 +437,10 @@ def _direct(
 ):
     """Direct method on the flattened slices (N,) and their rays (N, n): k (N,), limit (N,).
 
-    Long because it is one pass of several kernel launches over shared device buffers (the
-    ray hits, the per-slice limits and which limit stopped each slice); split, each piece would
-    take and return most of them."""
+    Long because its steps share their arrays: one ray cast of every slice against the skin
+    and the bones, the first k from the hits, then passes that check the suspect rays' skin
+    depth and lower k until none is left (with which limit stopped each slice); split, each
+    piece would take and return most of them."""
     n_slices, n = lengths.shape
     ids = np.flatnonzero(alive)
     k = np.zeros(n_slices)
