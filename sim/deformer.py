@@ -134,7 +134,7 @@ class SimParams:
     volume_restore: float = 1.0
     volume_radius: float = 0.13
     min_area_scale: float = 0.1
-    offset_smoothing: int = 4
+    offset_smoothing: int = 8
     bone_clearance: float = 0.005
     press_muscles: bool = True
     muscle_clearance: float = 0.003
