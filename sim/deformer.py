@@ -117,9 +117,9 @@ class SimParams:
             at most this much (a point outside the skin at rest gets this much).
     """
 
-    # 1 rather than 0.3: on the CMU walk (frames 1-60) the RMS edge strain falls from 0.147
-    # to 0.120 (usd-core LBS: 0.124) while the skin stays within 2.5 mm RMS of its anchors
-    # and the elbow / knee / wrist figures hold (0.94 / 0.98 / 1.00).
+    # 1 rather than 0.3: stiffer edges bring the skin's RMS edge strain on the CMU walk below
+    # usd-core LBS's while the skin stays within a few millimetres of its anchors and the
+    # joint volumes hold (`tests/test_deformer.py`).
     edge_stiffness: float = 1.0
     anchor_stiffness: float = 1.0
     iterations: int = 10
