@@ -411,17 +411,19 @@ def test_step_parameters_change_between_steps(model, anchors, walk):
 
 def test_skipping_rigid_vertices_changes_only_rounding(model, anchors, walk):
     """Walk frames relaxed with and without `skip_rigid`: the same skin to 1e-5 m (float32
-    rounding), far fewer vertex updates, and the vertices no iteration updates sit bit for bit
-    at their anchored points (volume restoration off, so nothing moves them afterwards)."""
+    rounding), fewer vertex updates, and the vertices no iteration updates sit bit for bit
+    at their anchored points (volume restoration off, so nothing moves them afterwards). The
+    offset smoothing's rings are not skipped, so with 8 smoothing steps about a tenth of the
+    updates are saved and some 700 vertices (most of the head) never move."""
     rots, trans = walk
     for params in (SimParams(), SimParams(volume_restore=0.0)):
         skip = Deformer(model, params, anchors=anchors)
         every = Deformer(model, params, anchors=anchors, skip_rigid=False)
         assert skip.skips_rigid and not every.skips_rigid
         assert every.relax_updates == params.iterations * every.n_vertices
-        assert skip.relax_updates < 0.9 * every.relax_updates
+        assert skip.relax_updates < 0.92 * every.relax_updates
         never = np.setdiff1d(np.arange(skip.n_vertices), skip.model.active_sets[-1].numpy())
-        assert len(never) > 1000  # the head, and the far side of hands and feet
+        assert len(never) > 500  # most of the head
         for r, t in zip(rots, trans, strict=True):
             a, b = skip.step(r, t), every.step(r, t)
             assert np.abs(a.skin_points - b.skin_points).max() <= 1e-5
