@@ -25,7 +25,7 @@ into the `Sdf.Layer` (`SetTimeSample` inside an `Sdf.ChangeBlock`). A new `.usdc
 every authored sample in memory until it is saved, so the writer saves it each time the samples
 written since the last save reach `flush_bytes`: usd-core's crate format then appends only the
 new data to the file and keeps the saved samples as references into it, so memory stays flat as
-the clip grows (`exports.bench_usd`: john, 1,000 frames, resident memory +3 MB with the default
+the clip grows (`sim.app.bench_usd`: john, 1,000 frames, resident memory +3 MB with the default
 16 MiB, +430 MB when saved only at the end; the appended structural sections cost ~1.5 % of the
 file). The file is written under a temporary name in the output directory and renamed onto
 `path` only by a successful `close()`; an exception in a `with` block, `abort()`, or a writer

@@ -585,7 +585,7 @@ def _build_press(model, fitted, params, n_around: int) -> None:
     import warp as wp
     from scipy.spatial import cKDTree
 
-    from fitting.criteria import slice_samples
+    from scenes.muscle_mesh import slice_samples
 
     if not (isinstance(n_around, int) and n_around >= 3):
         raise InputError(f"n_around: expected an integer >= 3, got {n_around!r}")
