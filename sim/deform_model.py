@@ -208,8 +208,8 @@ def vertex_neighbours(faces: np.ndarray, n_vertices: int) -> tuple[np.ndarray, n
     f = np.asarray(faces, dtype=np.int64)
     pairs = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
     pairs = np.unique(np.concatenate([pairs, pairs[:, ::-1]]), axis=0)
-    offsets = np.concatenate([[0], np.cumsum(np.bincount(pairs[:, 0], minlength=n_vertices))])
-    return offsets.astype(np.int32), pairs[:, 1].astype(np.int32)
+    offsets, neighbours, _ = csr(pairs[:, 0], pairs[:, 1], np.zeros(len(pairs)), n_vertices)
+    return offsets, neighbours
 
 
 def press_planes(

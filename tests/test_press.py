@@ -10,7 +10,7 @@ def press(skin, faces, points, start, rest_distance, clearance=0.003, steps=8, s
     """Run `press_tracked` once; returns the pressed points and the tracked vertices."""
     import warp as wp
 
-    from sim.deform_model import vertex_neighbours
+    from sim.deform_model import csr, vertex_neighbours
 
     def arr(values, dtype):
         return wp.array(np.ascontiguousarray(values), dtype=dtype, device="cpu")
@@ -19,11 +19,10 @@ def press(skin, faces, points, start, rest_distance, clearance=0.003, steps=8, s
 
     skin32 = arr(np.asarray(skin, np.float32), wp.vec3)
     flat = arr(np.asarray(faces, np.int32).ravel(), wp.int32)
+    corners = np.asarray(faces).ravel()
     rows = np.repeat(np.arange(len(faces)), 3)
-    order = np.argsort(np.asarray(faces).ravel(), kind="stable")
-    counts = np.bincount(np.asarray(faces).ravel(), minlength=len(skin))
-    face_offsets = arr(np.concatenate([[0], np.cumsum(counts)]).astype(np.int32), wp.int32)
-    vertex_faces = arr(rows[order].astype(np.int32), wp.int32)
+    offsets, face_ids, _ = csr(corners, rows, np.zeros(len(rows)), len(skin))
+    face_offsets, vertex_faces = arr(offsets, wp.int32), arr(face_ids, wp.int32)
     normals = wp.empty(len(skin), dtype=wp.vec3, device="cpu")
     wp.launch(
         vertex_normals,
