@@ -44,7 +44,9 @@ class FitParams:
         morph_method: "direct" (one ray cast per slice direction) or "iterative" (the paper's).
         belly_profile: PCSA slice profile along the muscle ("sine" or "uniform").
         cross_scale_override: segment name -> cross-axis bone scale replacing LS/LC.
-        fit_bones_inside: correct bone placement so bones lie inside the skin.
+        fit_bones_inside: correct bone placement so bones lie inside the skin, then tuck what
+            is still outside or shallow under it (`fitting.bone_tuck`).
+        bone_margin: least depth (m, >= 0) of every bone vertex under the skin after the tuck.
         anchoring: how the skin is anchored (`fitting.anchoring.AnchorParams`; `--set
             anchoring.blend_width=0.03` on the command line).
     """
@@ -58,6 +60,7 @@ class FitParams:
     belly_profile: str = "sine"
     cross_scale_override: dict[str, float] = field(default_factory=dict)
     fit_bones_inside: bool = True
+    bone_margin: float = 0.002
     anchoring: AnchorParams = field(default_factory=AnchorParams)
 
     def validate(self) -> FitParams:
@@ -66,8 +69,10 @@ class FitParams:
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise InputError(f"fit parameter {name}: expected a positive number, got {value}")
-        if not (np.isfinite(self.fat_margin) and self.fat_margin >= 0):
-            raise InputError(f"fit parameter fat_margin: expected >= 0 m, got {self.fat_margin}")
+        for name in ("fat_margin", "bone_margin"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise InputError(f"fit parameter {name}: expected >= 0 m, got {value}")
         if not (isinstance(self.n_slices, int) and 2 <= self.n_slices <= 32):
             raise InputError(
                 f"fit parameter n_slices: expected an integer in 2..32, got {self.n_slices}"
@@ -196,6 +201,7 @@ def fit_body(
     """
     from fitting.anchoring import compute_anchors
     from fitting.bone_fit import fit_bones_inside
+    from fitting.bone_tuck import tuck_bones
     from fitting.criteria import fit_criteria
     from fitting.fitted_model import FittedModel
     from fitting.morph import morph_slices
@@ -223,6 +229,18 @@ def fit_body(
     if params.fit_bones_inside:
         placement, bone_report = fit_bones_inside(placement, generic, body, device=device)
     bone_v, bone_f, bone_vo, bone_fo, bone_seg = _bones(generic, placement)
+    tuck_report: dict = {}
+    if params.fit_bones_inside:
+        bone_v, tuck_report = tuck_bones(
+            bone_v,
+            bone_f,
+            bone_vo,
+            [b.mesh for b in generic.bones],
+            body.vertices,
+            body.faces,
+            margin=params.bone_margin,
+            device=device,
+        )
     done("scale")
 
     stage("resample")
@@ -279,6 +297,7 @@ def fit_body(
         "limit_names": list(morph.limit_names),
         "limit_counts": morph.counts(),
         "bone_fit": json_ready(bone_report),
+        "bone_tuck": json_ready(tuck_report),
         "stage_seconds": {k: round(v, 4) for k, v in times.items()},
         "body_map": dict(placement.body_map),
         "versions": package_versions(),

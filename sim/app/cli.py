@@ -118,7 +118,7 @@ def _add_fit(sub) -> None:
         metavar="NAME=VALUE",
         help="fit parameter, repeatable: cross_ratio (0.4), fat_margin (0.003 m), "
         "max_dilation (2.5), n_slices (5), n_rays (20), morph_method (direct|iterative), "
-        "belly_profile (sine|uniform), fit_bones_inside (true), "
+        "belly_profile (sine|uniform), fit_bones_inside (true), bone_margin (0.002 m), "
         "cross_scale_override (SEGMENT:FACTOR,...); skin anchoring: anchoring.k_nearest (3), "
         "anchoring.blend_width (0.02 m), anchoring.bone_weights (auto|skin|distance), "
         "anchoring.* (fitting/anchoring.py AnchorParams)",
