@@ -34,7 +34,11 @@ Skin weights for the bones: a vertex anchored to bones only (no muscle part amon
 takes the skin's own LBS weights instead (its `k_nearest` largest, renormalised), when those
 were painted by an artist (`bone_weights`): rigid pieces blended by the distance gaps meet in
 creases where a painted weight map blends smoothly (under the chin, between skull, neck and
-upper spine). The rest position is the anchor of every segment, as for any bone anchor.
+upper spine). Not where the painted weights follow only bones much farther away than the
+nearest bone (`far_painted_share`): MakeHuman paints the mouth's inner wall, which reaches
+back to within a centimetre of the neck vertebrae, to the head alone, and a nod then takes the
+wall through the vertebrae (john walk: 26 mm beyond rest); there the distance blend takes over.
+The rest position is the anchor of every segment, as for any bone anchor.
 
 Springs: every skin edge, with its rest length, as an edge list and as a CSR adjacency (both
 directions) for the deterministic Jacobi gather of `sim.deform_kernels.relax_springs`.
@@ -63,6 +67,14 @@ BONE_WEIGHTS = ("auto", "skin", "distance")
 #: Skin weights below this are dropped (a 0.1 % influence moves nothing visibly, and every
 #: extra segment makes a vertex non-rigid for `sim.relax_active`).
 MIN_SKIN_WEIGHT = 1e-3
+#: Painted skin weights give way to the distance blend where the bones they follow are all
+#: farther than PAINTED_FAR_RATIO times the nearest bone plus PAINTED_FAR_M (m), fully
+#: PAINTED_FAR_BLEND_M / 2 beyond that (`far_painted_share`). On john that is 69 vertices:
+#: the inner wall of the mouth beside the neck vertebrae, the skin over the shoulder blades
+#: and two over the sacrum.
+PAINTED_FAR_RATIO = 2.0
+PAINTED_FAR_M = 0.01
+PAINTED_FAR_BLEND_M = 0.01
 #: Prefix of the `Anchors.to_arrays` keys.
 ARRAY_PREFIX = "anchor_"
 
@@ -94,8 +106,10 @@ class AnchorParams:
             weights), "distance" (the distance-gap blend above) or "auto" ("skin" when the
             fitted model's weights are painted, metadata "lbs_weights" == "painted", as for the
             built-in bodies; else "distance": the nearest-bone fallback of a user skin is cruder
-            than the distance blend). On the CMU walk "skin" flips fewer triangles (most of
-            the difference under the chin) and lowers the RMS edge strain; on a user skin's
+            than the distance blend), except where the painted weights follow only bones far
+            beyond the nearest one (`far_painted_share`: the mouth's inner wall beside the
+            neck vertebrae). On the CMU walk "skin" flips fewer triangles (most of the
+            difference under the chin) and lowers the RMS edge strain; on a user skin's
             fallback weights it raises the strain.
     """
 
@@ -695,17 +709,73 @@ def _muscle_coordinates(geometry, candidates, p: AnchorParams, out):
     return ok, si, primary
 
 
+def painted_bone_distances(model, verts: np.ndarray, segments: np.ndarray) -> np.ndarray:
+    """Distance (V, k) from each vertex (V, 3) to the nearest bone vertex of each of its
+    segments (V, k) (inf where a segment has no bones), metres."""
+    from scipy.spatial import cKDTree
+
+    bone_v = np.asarray(model.bone_vertices, dtype=np.float64)
+    offsets = np.asarray(model.bone_vertex_offsets, dtype=np.int64)
+    vertex_segment = np.repeat(np.asarray(model.bone_segments, np.int64), np.diff(offsets))
+    out = np.full(segments.shape, np.inf)
+    for seg in np.unique(segments):
+        rows, cols = np.nonzero(segments == seg)
+        points = bone_v[vertex_segment == seg]
+        if len(points):
+            out[rows, cols] = cKDTree(points).query(verts[rows])[0]
+    return out
+
+
+def far_painted_share(model, verts, s_idx, s_w, nearest_bone: np.ndarray) -> np.ndarray:
+    """(V,) in [0, 1]: how far the skin's painted weights reach past the nearest bone. Where
+    every segment they follow has its bones much farther away than the nearest bone
+    (`PAINTED_FAR_RATIO` times it, plus `PAINTED_FAR_M`), the painted weights move the vertex
+    through that bone: the inner wall of the mouth beside the neck vertebrae is painted to the
+    head, the skin over the shoulder blades to the chest. Smoothstep over `PAINTED_FAR_BLEND_M`
+    so that such a patch does not meet its neighbours in a seam."""
+    reach = np.where(s_w > 0.0, painted_bone_distances(model, verts, s_idx), np.inf).min(axis=1)
+    excess = reach - PAINTED_FAR_RATIO * nearest_bone - PAINTED_FAR_M
+    return _smoothstep(excess / PAINTED_FAR_BLEND_M + 0.5)
+
+
+def _blend_slots(idx_a, w_a, idx_b, w_b, share, k: int):
+    """Per vertex, (1 - share) of the slots (idx_a, w_a) plus share of (idx_b, w_b) (each
+    (k,)), merged by segment, the k largest kept and renormalised: (k,) int32, (k,) float64."""
+    total: dict[int, float] = {}
+    for i, w in zip(idx_a, w_a, strict=True):
+        total[int(i)] = total.get(int(i), 0.0) + (1.0 - share) * float(w)
+    for i, w in zip(idx_b, w_b, strict=True):
+        total[int(i)] = total.get(int(i), 0.0) + share * float(w)
+    top = sorted((w, -i) for i, w in total.items() if w > 0.0)[::-1][:k]
+    idx = np.zeros(k, dtype=np.int32)
+    weights = np.zeros(k)
+    for slot, (w, neg_i) in enumerate(top):
+        idx[slot], weights[slot] = -neg_i, w
+    return idx, weights / weights.sum()
+
+
 def _use_skin_weights(model, p: AnchorParams, verts: np.ndarray, out) -> np.ndarray:
     """Where `p.bone_weights` asks for the skin's own weights ("skin", or "auto" on painted
     weights), vertices anchored to bones only take their k largest LBS weights instead, written
-    into out = (kinds, indices, coords, weights, distances) (V, k) in place. Returns (V,) bool:
-    the vertices that did."""
+    into out = (kinds, indices, coords, weights, distances) (V, k) in place; with "auto", where
+    those weights follow only bones far beyond the nearest one (`far_painted_share`), the
+    distance blend is kept in that share. Returns (V,) bool: the vertices that took skin weights."""
     kinds, indices, coords, weights, distances = out
     painted = getattr(model, "metadata", {}).get("lbs_weights") == "painted"
     skin_weighted = np.zeros(len(verts), dtype=bool)
     if p.bone_weights == "skin" or (p.bone_weights == "auto" and painted):
         skin_weighted = np.all((kinds == KIND_BONE) | (weights == 0.0), axis=1)
         s_idx, s_w = top_skin_weights(model.lbs_indices, model.lbs_weights, p.k_nearest)
+        share = np.zeros(len(verts))
+        if p.bone_weights == "auto":
+            rows = np.flatnonzero(skin_weighted)
+            share[rows] = far_painted_share(
+                model, verts[rows], s_idx[rows], s_w[rows], distances[rows, 0]
+            )
+        for v in np.flatnonzero(share > 0.0):
+            s_idx[v], s_w[v] = _blend_slots(
+                s_idx[v], s_w[v], indices[v], weights[v], share[v], p.k_nearest
+            )
         kinds[skin_weighted] = KIND_BONE
         indices[skin_weighted] = s_idx[skin_weighted]
         weights[skin_weighted] = s_w[skin_weighted]

@@ -247,15 +247,22 @@ def test_bone_only_vertices_take_the_painted_skin_weights(model, anchors):
     distance blend throughout."""
     import dataclasses
 
-    from fitting.anchoring import MIN_SKIN_WEIGHT, top_skin_weights
+    from fitting.anchoring import MIN_SKIN_WEIGHT, far_painted_share, top_skin_weights
 
     assert model.metadata["lbs_weights"] == "painted"
     auto = compute_anchors(model)
     bone_only = np.all((anchors.kinds == KIND_BONE) | (anchors.weights == 0), axis=1)
     assert auto.stats["skin_weighted_vertices"] == bone_only.sum() > 1000
     idx, w = top_skin_weights(model.lbs_indices, model.lbs_weights, auto.k_nearest)
-    assert np.array_equal(auto.weights[bone_only], w[bone_only])
-    assert np.array_equal(auto.indices[bone_only], idx[bone_only])
+    share = np.zeros(len(bone_only))
+    rows = np.flatnonzero(bone_only)
+    share[rows] = far_painted_share(
+        model, model.skin_vertices[rows], idx[rows], w[rows], anchors.distances[rows, 0]
+    )
+    painted = bone_only & (share == 0.0)
+    assert painted.sum() > 0.98 * bone_only.sum()
+    assert np.array_equal(auto.weights[painted], w[painted])
+    assert np.array_equal(auto.indices[painted], idx[painted])
     assert (auto.kinds[bone_only] == KIND_BONE).all()
     assert np.array_equal(auto.weights[~bone_only], anchors.weights[~bone_only])
     used = w[bone_only] > 0
@@ -270,3 +277,38 @@ def test_bone_only_vertices_take_the_painted_skin_weights(model, anchors):
     assert fallback.stats["skin_weighted_vertices"] == 0
     assert np.array_equal(fallback.weights, anchors.weights)
     assert np.array_equal(fallback.indices, anchors.indices)
+
+
+def test_painted_weights_give_way_where_they_reach_past_the_nearest_bone(model, anchors):
+    """The inner wall of the mouth lies beside the neck vertebrae and is painted to the head;
+    by default those vertices follow the neck (the distance blend), so the vertebrae do not
+    pass through the wall when the head nods. Where the painted weights are kept in full, they
+    are used as they are; where they give way fully, the distance blend is used as it is."""
+    from fitting.anchoring import top_skin_weights
+
+    auto = compute_anchors(model)
+    names = list(model.joint_names)
+    neck, head = names.index("Neck"), names.index("Head")
+    idx, w = top_skin_weights(model.lbs_indices, model.lbs_weights, auto.k_nearest)
+    painted_head = (idx[:, 0] == head) & (w[:, 0] == 1.0)
+    nearest_neck = (anchors.kinds[:, 0] == KIND_BONE) & (anchors.indices[:, 0] == neck)
+    wall = np.flatnonzero(painted_head & nearest_neck & (anchors.distances[:, 0] < 0.012))
+    assert len(wall) >= 10
+    neck_weight = np.where(auto.indices[wall] == neck, auto.weights[wall], 0.0).sum(axis=1)
+    assert np.median(neck_weight) > 0.5, neck_weight
+    # in the mouth, not on the outside of the neck: behind the lips, in front of the spine
+    assert np.all(model.skin_vertices[wall, 1] > -0.07)
+    changed = np.flatnonzero(
+        np.any(
+            auto.weights != compute_anchors(model, AnchorParams(bone_weights="skin")).weights,
+            axis=1,
+        )
+    )
+    assert 10 <= len(changed) <= 0.01 * len(auto.weights)
+    for v in changed:
+        blend = {
+            int(i): x for i, x in zip(anchors.indices[v], anchors.weights[v], strict=True) if x > 0
+        }
+        got = {int(i): x for i, x in zip(auto.indices[v], auto.weights[v], strict=True) if x > 0}
+        assert set(got) <= set(blend) | set(idx[v][w[v] > 0].tolist())
+        assert abs(sum(got.values()) - 1.0) < 1e-12
