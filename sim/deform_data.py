@@ -30,7 +30,8 @@ class DeformData:
         anchored (V,) the anchored skin; skinned, offsets (two), target (V,) the offset
             smoothing and the relaxation's targets; relax_buffers (two, V) the Jacobi iterates.
         centroids, area_vectors (F,), region_volumes (J,): the volume restoration.
-        skin_normals (V,), muscle_points (N,): the muscle press.
+        skin_normals (V,), muscle_points (N,): the muscle press; bone_push (V,) the bone
+            press's pushes (m, zero between frames).
         skin_mesh: the `wp.Mesh` over the final skin buffer the press queries (set when the
             frame is recorded with the press on, else None).
         History: previous, before (V,) the last two skin results and predicted (V,) the
@@ -85,6 +86,7 @@ class DeformData:
         self.region_volumes = zeros(j, float)
         self.muscle_points = empty(model.n_muscle_points, wp.vec3)
         self.skin_normals = empty(v, wp.vec3)
+        self.bone_push = zeros(v, float)
         self.anchored = empty(v, wp.vec3)
         self.relax_buffers = [empty(v, wp.vec3) for _ in range(2)]
         self.previous = empty(v, wp.vec3)

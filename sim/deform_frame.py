@@ -8,7 +8,7 @@ parameters in, so a change of them needs a new recording (`sim.deformer.Deformer
 
 from __future__ import annotations
 
-from sim.deform_model import BONE_PLANES, PRESS_PLANES
+from sim.deform_model import BONE_PLANES, BONE_PRESS_FACING, BONE_PRESS_REACH, PRESS_PLANES
 
 #: Weight of the neighbours' mean in each offset smoothing step (`SimParams.offset_smoothing`).
 OFFSET_SMOOTHING_RATE = 0.5
@@ -164,6 +164,67 @@ def launch_bone_clearance(model, data, skin, record: bool = False) -> list:
     ]
 
 
+def skin_mesh_over(model, data, skin) -> None:
+    """Build `data.skin_mesh` over the skin buffer `skin` (once). Its points are that buffer,
+    refitted before the stages that query it (`Deformer.step`); the tree is built over the
+    rest skin, copied into the buffer first, which keeps it shallow for the poses near rest."""
+    import warp as wp
+
+    if data.skin_mesh is None:
+        wp.copy(skin, model.rest_skin)
+        data.skin_mesh = wp.Mesh(points=skin, indices=model.faces)
+
+
+def launch_bone_press(model, data, skin, record: bool = False) -> list:
+    """The bone press of skin points `skin`, in place (`sim.press_kernels.bone_press_requests`;
+    none without press points): the skin's normals, the pushes the bones ask for, the pushes."""
+    import warp as wp
+
+    from sim.press_kernels import apply_push, bone_press_requests, vertex_normals
+
+    if model.press_points is None:
+        return []
+    skin_mesh_over(model, data, skin)
+    return [
+        wp.launch(
+            vertex_normals,
+            dim=model.n_vertices,
+            inputs=[skin, model.faces, *model.vert_faces],
+            outputs=[data.skin_normals],
+            device=model.device,
+            record_cmd=record,
+        ),
+        wp.launch(
+            bone_press_requests,
+            dim=len(model.press_points),
+            inputs=[
+                model.press_points,
+                model.press_point_normals,
+                model.press_point_segments,
+                data.rot,
+                data.trans,
+                model.press_point_clearance,
+                data.skin_normals,
+                model.faces,
+                data.skin_mesh.id,
+                BONE_PRESS_REACH,
+                BONE_PRESS_FACING,
+            ],
+            outputs=[data.bone_push],
+            device=model.device,
+            record_cmd=record,
+        ),
+        wp.launch(
+            apply_push,
+            dim=model.n_vertices,
+            inputs=[data.skin_normals],
+            outputs=[data.bone_push, skin],
+            device=model.device,
+            record_cmd=record,
+        ),
+    ]
+
+
 def launch_muscle_surface(model, data, skin, press: bool, record: bool = False) -> list:
     """The skin normals and the muscle surfaces, pressed under the skin when `press` (the
     tracked press builds the skin's BVH over `skin`, copying the rest skin into it first)."""
@@ -204,10 +265,7 @@ def launch_muscle_surface(model, data, skin, press: bool, record: bool = False) 
     )
     if not press:
         return [normals, surface]
-    # Its points are this skin buffer, refitted before each press (`step`); the tree is
-    # built once over the rest skin, which keeps it shallow for the poses near rest.
-    wp.copy(skin, model.rest_skin)
-    data.skin_mesh = wp.Mesh(points=skin, indices=model.faces)
+    skin_mesh_over(model, data, skin)
     tracked = wp.launch(
         press_tracked,
         dim=len(data.muscle_points),
@@ -475,7 +533,11 @@ def record_frame(model, data, params) -> tuple[list, object]:
         ("smooth", smooth),
         ("relax", relax),
         ("volume", volume),
-        ("bones", launch_bone_clearance(model, data, current, record=True)),
+        (
+            "bones",
+            launch_bone_clearance(model, data, current, record=True)
+            + launch_bone_press(model, data, current, record=True),
+        ),
         ("press", launch_muscle_surface(model, data, current, p.press_muscles, record=True)),
     ]
     return stages, current

@@ -41,6 +41,22 @@ BONE_REACH = 0.03
 #: off every bone pushed it out in many small places (walk: sharp-fold edge share 0.47 % ->
 #: 0.84 %) for bones that the anchoring already keeps inside.
 CLEARANCE_BONES = ("patella",)
+#: The bone press (`_build_bone_press`): bone vertices less than BONE_PRESS_DEPTH (m) under
+#: the rest skin, one per BONE_PRESS_SPACING (m) cell of each bone, keep the skin outside them
+#: by their rest depth, at most BONE_PRESS_CLEARANCE (m), looking for the skin within
+#: BONE_PRESS_REACH (m), where the way out and the bone's normal agree (cosine >=
+#: BONE_PRESS_FACING), and not where the skin moves with the bone (its skinning weight on
+#: the bone's segment >= BONE_PRESS_RIGID_WEIGHT). 1 mm rather than the kneecaps' 5 mm: the
+#: press then acts only where a bone would otherwise come through (john walk: sharp folds
+#: 0.66 % at 1 mm, 0.85 % at 5 mm); 2 cm deep rather than 1 cm: the top of the shoulder
+#: blade, 1-1.5 cm under the skin at rest, came 10 mm out in the run; 4 mm cells rather than
+#: 6 mm: a finger's phalanx came 2.04 mm out between 6 mm samples.
+BONE_PRESS_DEPTH = 0.02
+BONE_PRESS_SPACING = 0.004
+BONE_PRESS_REACH = 0.03
+BONE_PRESS_CLEARANCE = 0.001
+BONE_PRESS_RIGID_WEIGHT = 0.99
+BONE_PRESS_FACING = 0.3
 
 #: Segment -> the child whose twist about the segment's axis it spreads along its length (the
 #: forearm turns with the hand as the radius does in pronation; knee, hip and shoulder likewise).
@@ -357,6 +373,8 @@ class DeformModel:
             neighbours (CSR pair), rest_nearest (N,) int32, rest_distance, clearance (N,).
         Bone clearance: bone_active (int32 skin vertices, or None when off), bone_points,
             bone_normals, bone_point_segments, bone_slots, bone_limit.
+        Bone press: press_points (rest bone points, or None when off), press_point_normals,
+            press_point_segments, press_point_clearance.
         build: `build_key` of the options it was built with; setup_seconds: {"anchors",
             "upload"} seconds.
     """
@@ -389,6 +407,7 @@ class DeformModel:
         _build_regions(self, fitted, params)
         _build_press(self, fitted, params, n_around)
         _build_bone_clearance(self, fitted, params)
+        _build_bone_press(self, fitted, params)
         _measure_rest(self, fitted, params)
         self.setup_seconds = {"anchors": t_anchor - t0, "upload": time.perf_counter() - t_anchor}
 
@@ -673,6 +692,73 @@ def _build_bone_clearance(model, fitted, params) -> None:
     model.bone_point_segments = _array(model, segments, wp.int32)
     model.bone_slots = _array(model, slots.ravel(), wp.int32)
     model.bone_limit = _array(model, limit.ravel().astype(np.float32), float)
+
+
+def _skin_weight_of(fitted, points: np.ndarray, segments: np.ndarray) -> np.ndarray:
+    """(N,) the skinning weight of segment segments[i] at the rest skin vertex nearest to
+    points[i] (N, 3)."""
+    from scipy.spatial import cKDTree
+
+    _, nearest = cKDTree(np.asarray(fitted.skin_vertices)).query(points)
+    idx = np.asarray(fitted.lbs_indices)[nearest]
+    w = np.asarray(fitted.lbs_weights, dtype=np.float64)[nearest]
+    return np.where(idx == np.asarray(segments)[:, None], w, 0.0).sum(axis=1)
+
+
+def _build_bone_press(model, fitted, params) -> None:
+    """Rest-time part of the bone press (`sim.press_kernels.bone_press_requests`): the bone
+    vertices near the rest skin (`BONE_PRESS_DEPTH`), one per `BONE_PRESS_SPACING` cell of each
+    bone, their segments and clearances. press_points None: off (`bone_clearance` < 0)."""
+    import warp as wp
+
+    from sim.press_kernels import bone_depths
+
+    model.press_points = None
+    if params.bone_clearance < 0:
+        return
+    bones = np.asarray(fitted.bone_vertices, dtype=np.float64)
+    offsets = np.asarray(fitted.bone_vertex_offsets, dtype=np.int64)
+    segments = np.repeat(np.asarray(fitted.bone_segments, np.int32), np.diff(offsets))
+    bone_of = np.repeat(np.arange(len(offsets) - 1), np.diff(offsets))
+    cells = np.floor(bones / BONE_PRESS_SPACING).astype(np.int64)
+    _, first = np.unique(np.column_stack([bone_of, cells]), axis=0, return_index=True)
+    first = np.sort(first)
+    rest_skin = np.asarray(fitted.skin_vertices, dtype=np.float32)
+    skin_faces = np.asarray(fitted.skin_faces, np.int32)
+    rest_normals = area_weighted_normals(rest_skin.astype(np.float64), skin_faces)
+    mesh = wp.Mesh(
+        points=_array(model, rest_skin, wp.vec3),
+        indices=_array(model, skin_faces.ravel(), wp.int32),
+    )
+    dist = wp.empty(len(first), dtype=float, device=model.device)
+    wp.launch(
+        bone_depths,
+        dim=len(first),
+        inputs=[
+            _array(model, bones[first].astype(np.float32), wp.vec3),
+            mesh.id,
+            _array(model, rest_normals.astype(np.float32), wp.vec3),
+            _array(model, skin_faces.ravel(), wp.int32),
+            BONE_PRESS_DEPTH,
+        ],
+        outputs=[dist],
+        device=model.device,
+    )
+    depth = dist.numpy().astype(np.float64)
+    # Bones outside the rest skin (a fit without `fit_bones_inside`) are left where they are,
+    # and so are bones whose skin moves with them (the skull under the face, the middle of a
+    # finger): nothing slides there, and the thin skin's faces over them are easily mistaken.
+    near = np.isfinite(depth) & (depth > 0.0) & (depth < BONE_PRESS_DEPTH)
+    near &= _skin_weight_of(fitted, bones[first], segments[first]) < BONE_PRESS_RIGID_WEIGHT
+    rows = first[near]
+    if len(rows) == 0:
+        return
+    normals = area_weighted_normals(bones, np.asarray(fitted.bone_faces, dtype=np.int64))
+    model.press_points = _array(model, bones[rows].astype(np.float32), wp.vec3)
+    model.press_point_normals = _array(model, normals[rows].astype(np.float32), wp.vec3)
+    model.press_point_segments = _array(model, segments[rows], wp.int32)
+    clearance = np.minimum(depth[near], BONE_PRESS_CLEARANCE).astype(np.float32)
+    model.press_point_clearance = _array(model, clearance, float)
 
 
 def _measure_rest(model, fitted, params) -> None:

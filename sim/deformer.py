@@ -31,7 +31,10 @@ Input of a frame: every segment's rigid motion from its rest pose, p_world = R_j
    `VOLUME_JOINTS`), beyond the paper: rigid pieces hinged at a joint centre lose volume inside
    the bend, so each joint region's deficit is given back as a smooth offset along the skin
    normals;
-7. the kneecap clearance again on the relaxed skin;
+7. the kneecap clearance again on the relaxed skin, then the bone press
+   (`sim.press_kernels.bone_press_requests`): every bone vertex near the rest skin keeps the
+   skin's closest face outside it by its rest depth (at most 1 mm), so no bone comes through
+   where the skin slides over it (the trochanters, the shoulder blades, the spine);
 8. the muscle press (`sim.press_kernels`): the muscle surfaces are built from the bulged
    slices and kept under the skin, under the planes of the skin that covered them at rest and
    of the skin nearest to them now.
@@ -106,9 +109,10 @@ class SimParams:
             offsets from the skin's own linear blend skinning before the relaxation: the
             anatomy's bulges and joint shapes are smooth, the crinkles where neighbouring
             vertices follow different muscle parts are not (0: the anchored skin as it is).
-        bone_clearance: least distance (m, >= 0) the skin keeps from the bones under it, at most
-            what it had at rest (`sim.press_kernels.bone_clearance`); the kneecaps, the shins
-            and the elbows stay under the skin. Negative: off.
+        bone_clearance: least distance (m, >= 0) the skin keeps from the kneecaps, at most what
+            it had at rest (`sim.press_kernels.bone_clearance`). Negative: off, with the bone
+            press (`sim.deform_model.BONE_PRESS_CLEARANCE`: every bone keeps the skin outside
+            it by its rest depth, at most 1 mm).
         press_muscles: keep the muscles under the skin (`sim.press_kernels`): each muscle
             surface point stays at least its clearance below the tangent planes of the skin
             vertices above it at rest and of the skin vertex nearest to it now (tracked from
@@ -422,7 +426,7 @@ class Deformer:
             if name == "relax" and use_inertia and not data.has_history:
                 wp.copy(data.previous, target)
                 wp.copy(data.before, target)
-            if name == "press" and data.skin_mesh is not None:
+            if name in ("bones", "press") and data.skin_mesh is not None:
                 data.skin_mesh.refit()
             if name == "relax" and model.skips_rigid:  # vertices an iteration skips stay anchored
                 for buffer in data.relax_buffers[: min(p.iterations, 2)]:

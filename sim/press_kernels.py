@@ -132,6 +132,103 @@ def bone_clearance(
     skin[v] = x
 
 
+@wp.func
+def depth_under_skin(
+    b: wp.vec3,
+    skin_mesh: wp.uint64,
+    skin_normals: wp.array[wp.vec3],
+    skin_faces: wp.array[wp.int32],
+    reach: float,
+):
+    """(depth, outward, face): how far b lies inside the skin (m, negative outside): the
+    distance to the closest skin point c, signed by the skin's normal there (the vertex normals
+    interpolated, which do not depend on which of several equally near faces is found, as a
+    face's own normal would in a crease), that normal, and the closest face (-1: none within
+    `reach`). Half the cost of the pseudo-normal sign query."""
+    q = wp.mesh_query_point_no_sign(skin_mesh, b, reach)
+    if q.result:
+        f = q.face * 3
+        n = (
+            q.u * skin_normals[skin_faces[f]]
+            + q.v * skin_normals[skin_faces[f + 1]]
+            + (1.0 - q.u - q.v) * skin_normals[skin_faces[f + 2]]
+        )
+        length = wp.length(n)
+        if length > 0.0:
+            n = n / length
+            c = wp.mesh_eval_position(skin_mesh, q.face, q.u, q.v)
+            d = wp.length(c - b)
+            if wp.dot(c - b, n) < 0.0:
+                d = -d
+            return d, n, q.face
+    return 0.0, wp.vec3(0.0), -1
+
+
+@wp.kernel
+def bone_depths(
+    bone_points: wp.array[wp.vec3],
+    skin_mesh: wp.uint64,
+    skin_normals: wp.array[wp.vec3],
+    skin_faces: wp.array[wp.int32],
+    reach: float,
+    depth: wp.array[float],
+):
+    """depth[i]: how far bone_points[i] lies inside the skin (`depth_under_skin`), NaN where no
+    face lies within `reach` (m)."""
+    i = wp.tid()
+    d, _out, f = depth_under_skin(bone_points[i], skin_mesh, skin_normals, skin_faces, reach)
+    if f < 0:
+        d = wp.nan
+    depth[i] = d
+
+
+@wp.kernel
+def bone_press_requests(
+    bone_points: wp.array[wp.vec3],
+    bone_normals: wp.array[wp.vec3],
+    bone_point_segments: wp.array[wp.int32],
+    seg_rot: wp.array[wp.mat33],
+    seg_trans: wp.array[wp.vec3],
+    clearance: wp.array[float],
+    skin_normals: wp.array[wp.vec3],
+    skin_faces: wp.array[wp.int32],
+    skin_mesh: wp.uint64,
+    reach: float,
+    min_facing: float,
+    push: wp.array[float],
+):
+    """Per bone point i (rest coordinates and outward normal, moved by its segment): the skin
+    must lie at least clearance[i] (m) outside it (`depth_under_skin`, within `reach`, m);
+    where it lies closer by e, each vertex of the closest face asks to be pushed out by e
+    (push (V,) keeps the largest ask: an atomic max, which does not depend on the order of the
+    threads). Only where the way out and the bone's normal agree (cosine >= `min_facing`) is
+    that skin over the bone: in a crease the closest skin can be the other side's (the
+    belly's over the thigh's bone). The skin's triangles are larger than the bones' sharp
+    features (the trochanters, the edges of the shoulder blades), so the bone is tested
+    against the skin's faces, not the skin's vertices against the bone."""
+    i = wp.tid()
+    s = bone_point_segments[i]
+    rot = seg_rot[s]
+    b = rot * bone_points[i] + seg_trans[s]
+    d, out, face = depth_under_skin(b, skin_mesh, skin_normals, skin_faces, reach)
+    e = clearance[i] - d
+    if face >= 0 and e > 0.0 and wp.dot(out, rot * bone_normals[i]) >= min_facing:
+        f = face * 3
+        wp.atomic_max(push, skin_faces[f], e)
+        wp.atomic_max(push, skin_faces[f + 1], e)
+        wp.atomic_max(push, skin_faces[f + 2], e)
+
+
+@wp.kernel
+def apply_push(normals: wp.array[wp.vec3], push: wp.array[float], skin: wp.array[wp.vec3]):
+    """In place per skin vertex v: skin[v] += push[v] normals[v] (m), then push[v] = 0."""
+    v = wp.tid()
+    e = push[v]
+    if e > 0.0:
+        skin[v] = skin[v] + e * normals[v]
+        push[v] = 0.0
+
+
 @wp.kernel
 def press_tracked(
     skin: wp.array[wp.vec3],

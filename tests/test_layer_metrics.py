@@ -118,6 +118,8 @@ def test_walk_layers_ours_against_lbs(john_walk_run):
     assert ours["muscle_outside_share_max"] <= 0.001
     assert ours["muscle_outside_max_m"] <= 0.010
     assert isinstance(ours["bone_outside_worst"], str)
+    # the bone press: no bone comes further out of the skin than it was at rest (2 mm)
+    assert ours["bone_outside_excess_max_m"] <= 0.002, ours["bone_outside_worst"]
 
 
 @pytest.fixture(scope="module")

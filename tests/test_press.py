@@ -106,3 +106,76 @@ def test_deep_poses_keep_the_muscles_under_the_skin(pose, john_model):
     depth = outside_depths(state.skin_points, model.skin_faces, state.muscle_points)
     assert (depth > 0.002).mean() < 0.001
     assert depth.max() < 0.012
+
+
+def bone_press(skin, faces, points, normals, clearance, facing=0.3, reach=0.03):
+    """Run the bone press once on `skin` (identity motion): the pushed skin (V, 3)."""
+    import warp as wp
+
+    from sim.deform_model import csr
+    from sim.press_kernels import apply_push, bone_press_requests, vertex_normals
+
+    def arr(values, dtype):
+        return wp.array(np.ascontiguousarray(values), dtype=dtype, device="cpu")
+
+    skin32 = arr(np.asarray(skin, np.float32), wp.vec3)
+    flat = arr(np.asarray(faces, np.int32).ravel(), wp.int32)
+    corners = np.asarray(faces).ravel()
+    rows = np.repeat(np.arange(len(faces)), 3)
+    offsets, face_ids, _ = csr(corners, rows, np.zeros(len(rows)), len(skin))
+    skin_normals = wp.empty(len(skin), dtype=wp.vec3, device="cpu")
+    wp.launch(
+        vertex_normals,
+        len(skin),
+        inputs=[skin32, flat, arr(offsets, wp.int32), arr(face_ids, wp.int32)],
+        outputs=[skin_normals],
+        device="cpu",
+    )
+    mesh = wp.Mesh(points=skin32, indices=flat)
+    push = wp.zeros(len(skin), dtype=float, device="cpu")
+    n = len(points)
+    wp.launch(
+        bone_press_requests,
+        n,
+        inputs=[
+            arr(np.asarray(points, np.float32), wp.vec3),
+            arr(np.asarray(normals, np.float32), wp.vec3),
+            arr(np.zeros(n, np.int32), wp.int32),
+            arr(np.eye(3, dtype=np.float32)[None], wp.mat33),
+            arr(np.zeros((1, 3), np.float32), wp.vec3),
+            arr(np.full(n, clearance, np.float32), float),
+            skin_normals,
+            flat,
+            mesh.id,
+            reach,
+            facing,
+        ],
+        outputs=[push],
+        device="cpu",
+    )
+    wp.launch(apply_push, len(skin), inputs=[skin_normals], outputs=[push, skin32], device="cpu")
+    assert not push.numpy().any()  # the pushes are used up for the next frame
+    return skin32.numpy().astype(np.float64)
+
+
+def test_bone_press_pushes_the_skin_out_over_a_bone_that_comes_through():
+    """A sphere of skin (10 cm), a bone point 5 mm outside it at the top and one deep inside:
+    the faces over the first are pushed out until it is about its clearance (1 mm) inside;
+    nothing else moves; a bone point facing away from the skin it is near (the other side of a
+    crease) pushes nothing."""
+    from scenes.inside import signed_distance
+
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=0.1)
+    top = np.array([[0.0, 0.0, 0.105]])
+    up = np.array([[0.0, 0.0, 1.0]])
+    deep = np.array([[0.0, 0.0, 0.02]])
+    pushed = bone_press(
+        sphere.vertices, sphere.faces, np.vstack([top, deep]), np.vstack([up, up]), 0.001
+    )
+    depth = -signed_distance(pushed, sphere.faces, top)[0]
+    assert 0.0007 <= depth <= 0.003, depth
+    moved = np.linalg.norm(pushed - sphere.vertices, axis=1) > 1e-7
+    assert 1 <= moved.sum() <= 6
+    assert np.all(sphere.vertices[moved, 2] > 0.095)
+    away = bone_press(sphere.vertices, sphere.faces, top, -up, 0.001)
+    np.testing.assert_allclose(away, sphere.vertices, atol=1e-7)
