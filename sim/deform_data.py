@@ -87,6 +87,7 @@ class DeformData:
         self.muscle_points = empty(model.n_muscle_points, wp.vec3)
         self.skin_normals = empty(v, wp.vec3)
         self.bone_push = zeros(v, float)
+        self.bone_spread = zeros(v, float)
         self.anchored = empty(v, wp.vec3)
         self.relax_buffers = [empty(v, wp.vec3) for _ in range(2)]
         self.previous = empty(v, wp.vec3)

@@ -220,6 +220,26 @@ def bone_press_requests(
 
 
 @wp.kernel
+def spread_push(
+    offsets: wp.array[wp.int32],
+    neighbours: wp.array[wp.int32],
+    push: wp.array[float],
+    share: float,
+    spread: wp.array[float],
+):
+    """spread[v] = max(push[v], share * the largest push of v's neighbours (CSR offsets,
+    neighbours)): a push reaches one ring further, falling off, so the skin bends over a bone
+    instead of creasing around the three vertices of one face."""
+    v = wp.tid()
+    e = push[v]
+    k = offsets[v]
+    while k < offsets[v + 1]:
+        e = wp.max(e, share * push[neighbours[k]])
+        k += 1
+    spread[v] = e
+
+
+@wp.kernel
 def apply_push(normals: wp.array[wp.vec3], push: wp.array[float], skin: wp.array[wp.vec3]):
     """In place per skin vertex v: skin[v] += push[v] normals[v] (m), then push[v] = 0."""
     v = wp.tid()

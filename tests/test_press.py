@@ -179,3 +179,31 @@ def test_bone_press_pushes_the_skin_out_over_a_bone_that_comes_through():
     assert np.all(sphere.vertices[moved, 2] > 0.095)
     away = bone_press(sphere.vertices, sphere.faces, top, -up, 0.001)
     np.testing.assert_allclose(away, sphere.vertices, atol=1e-7)
+
+
+def test_spread_push_reaches_one_ring_further_at_half_height():
+    """The bone press's pushes spread over the skin's edges (CSR): a vertex's push is the
+    largest of its own and half of each neighbour's, so a 4 mm push at one end of a chain
+    of five vertices becomes 4, 2, 1, 0.5, 0.25 mm after four spreads, and never shrinks."""
+    import warp as wp
+
+    from sim.press_kernels import spread_push
+
+    offsets = np.array([0, 1, 3, 5, 7, 8], np.int32)
+    neighbours = np.array([1, 0, 2, 1, 3, 2, 4, 3], np.int32)
+    push = wp.array(np.array([0.004, 0.0, 0.0, 0.0, 0.001], np.float32), dtype=float)
+    out = wp.empty(5, dtype=float)
+    for _ in range(4):
+        wp.launch(
+            spread_push,
+            5,
+            inputs=[
+                wp.array(offsets, dtype=wp.int32),
+                wp.array(neighbours, dtype=wp.int32),
+                push,
+                0.5,
+            ],
+            outputs=[out],
+        )
+        push, out = out, push
+    np.testing.assert_allclose(push.numpy(), [0.004, 0.002, 0.001, 0.0005, 0.001], rtol=1e-6)
