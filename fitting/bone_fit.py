@@ -168,7 +168,7 @@ class SkinQuery:
         )
 
 
-class _Distances:
+class DistanceBounds:
     """Per-vertex signed-distance knowledge: an exact value at a reference point, so that
     |d(q) - ref_dist| <= |q - ref_point| for any current q (1-Lipschitz)."""
 
@@ -394,7 +394,7 @@ def correct_maps(
     skin = SkinQuery(skin_vertices, skin_faces, device)
     start = maps
     q = maps.apply(points, ids)
-    dist = _Distances(skin, q)
+    dist = DistanceBounds(skin, q)
     before = _check(dist, q, ids, count, margin)
     t_setup = time.perf_counter() - t_start
 
@@ -496,7 +496,7 @@ def correct_maps(
     return maps, report
 
 
-def _check(dist: _Distances, q: np.ndarray, ids: np.ndarray, count: int, margin: float) -> dict:
+def _check(dist: DistanceBounds, q: np.ndarray, ids: np.ndarray, count: int, margin: float) -> dict:
     """Exact per-map counts (M,) of points outside the skin and of points less than `margin`
     deep (outside included), and the largest outside distances (M,), at all positions q."""
     _, upper_bound = dist.bounds(q)

@@ -67,28 +67,40 @@ def tuck_bones(
     before and after (m), and per bone that was moved its largest push (m) and the vertices
     moved.
     """
-    from fitting.bone_fit import SkinQuery
+    from fitting.bone_fit import DistanceBounds, SkinQuery
 
     skin = SkinQuery(skin_vertices, skin_faces, device)
     points = np.asarray(bone_vertices, dtype=np.float64).copy()
     edges = mesh_edges(bone_faces)
     lengths = np.linalg.norm(points[edges[:, 0]] - points[edges[:, 1]], axis=1)
+    # Exact queries only where the bounds of `fitting.bone_fit.DistanceBounds` (one query per voxel,
+    # signed distance 1-Lipschitz) leave a vertex possibly shallower than the margin, and where
+    # a push is to move a vertex (for its direction): the rest are certainly deep.
+    known = DistanceBounds(skin, points)
+    depth = np.full(len(points), -np.inf)
+    outward = np.zeros_like(points)
+    _, upper = known.bounds(points)
+    rows = np.flatnonzero(upper > -margin - TUCK_TOLERANCE_M)
     total = np.zeros(len(points))
     before = None
-    for _ in range(TUCK_ROUNDS):
-        _, outward, depth, _ = skin.query(points)
-        depth = np.nan_to_num(depth, nan=-np.inf)
+    for round_ in range(TUCK_ROUNDS + 1):
+        if len(rows):
+            _, outward[rows], d = known.query_exact(points, rows)
+            depth[rows] = np.nan_to_num(d, nan=-np.inf)
         if before is None:
-            before = depth
+            before = depth.copy()
         need = np.maximum(depth + margin, 0.0)
-        if need.max(initial=0.0) <= TUCK_TOLERANCE_M:
+        if round_ == TUCK_ROUNDS or need.max(initial=0.0) <= TUCK_TOLERANCE_M:
             break
         push = spread_push(need, edges, lengths, TUCK_SLOPE)
-        points -= push[:, None] * outward
+        moving = np.flatnonzero(push > 0.0)
+        unknown = moving[np.isinf(depth[moving])]
+        if len(unknown):
+            _, outward[unknown], d = known.query_exact(points, unknown)
+            depth[unknown] = np.nan_to_num(d, nan=-np.inf)
+        points[moving] -= push[moving, None] * outward[moving]
         total += push
-    else:
-        _, _, depth, _ = skin.query(points)
-        depth = np.nan_to_num(depth, nan=-np.inf)
+        rows = moving
     bone_of = np.repeat(np.arange(len(bone_names)), np.diff(np.asarray(bone_offsets)))
     moved = total > TUCK_TOLERANCE_M
     largest = np.zeros(len(bone_names))

@@ -13,9 +13,10 @@ from sim.deform_model import BONE_PLANES, BONE_PRESS_FACING, BONE_PRESS_REACH, P
 #: Weight of the neighbours' mean in each offset smoothing step (`SimParams.offset_smoothing`).
 OFFSET_SMOOTHING_RATE = 0.5
 #: Moves per frame of each muscle surface point's nearest skin vertex (`press_tracked`).
-#: The share of a bone press push each ring of neighbours gets (two rings): on the john walk
-#: the sharp folds are 0.74 % without the spreading, 0.61 % at 0.35, 0.59 % at 0.5, 0.62 %
-#: at 0.7 (LBS 0.45 %).
+#: The share of a bone press push its ring of neighbours gets: on the john walk the sharp
+#: folds are 0.74 % without the spreading, 0.61 % at 0.5 (LBS 0.45 %). One ring rather than
+#: two (0.59 %): with two, the skin pushed out round the raised shoulder of mary's 170 degree
+#: abduction let a deltoid point 11 mm out (6 mm with one).
 PUSH_SHARE = 0.5
 TRACK_STEPS = 8
 #: A muscle surface point whose tracked skin vertex is this much (m) further than at rest asks the
@@ -181,8 +182,8 @@ def skin_mesh_over(model, data, skin) -> None:
 
 def launch_bone_press(model, data, skin, record: bool = False) -> list:
     """The bone press of skin points `skin`, in place (`sim.press_kernels.bone_press_requests`;
-    none without press points): the skin's normals, the pushes the bones ask for, spread two
-    rings (`PUSH_SHARE`), the pushes."""
+    none without press points): the skin's normals, the pushes the bones ask for, spread one
+    ring (`PUSH_SHARE`), the pushes."""
     import warp as wp
 
     from sim.press_kernels import apply_push, bone_press_requests, spread_push, vertex_normals
@@ -228,17 +229,9 @@ def launch_bone_press(model, data, skin, record: bool = False) -> list:
             record_cmd=record,
         ),
         wp.launch(
-            spread_push,
-            dim=model.n_vertices,
-            inputs=[model.adjacency_offsets, model.adjacency, data.bone_spread, PUSH_SHARE],
-            outputs=[data.bone_push],
-            device=model.device,
-            record_cmd=record,
-        ),
-        wp.launch(
             apply_push,
             dim=model.n_vertices,
-            inputs=[data.skin_normals],
+            inputs=[data.skin_normals, data.bone_spread],
             outputs=[data.bone_push, skin],
             device=model.device,
             record_cmd=record,

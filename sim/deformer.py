@@ -35,8 +35,8 @@ Input of a frame: every segment's rigid motion from its rest pose, p_world = R_j
    (`sim.press_kernels.bone_press_requests`): every bone vertex near the rest skin keeps the
    skin's closest face outside it by its rest depth (at most 1 mm), so no bone comes through
    where the skin slides over it (the trochanters, the shoulder blades, the spine); each push
-   reaches two rings further at half and a quarter of its height (`spread_push`), so the skin
-   bends over the bone rather than creasing round one face;
+   reaches the next ring of vertices at half its height (`spread_push`), so the skin bends
+   over the bone rather than creasing round one face;
 8. the muscle press (`sim.press_kernels`): the muscle surfaces are built from the bulged
    slices and kept under the skin, under the planes of the skin that covered them at rest and
    of the skin nearest to them now.

@@ -240,13 +240,19 @@ def spread_push(
 
 
 @wp.kernel
-def apply_push(normals: wp.array[wp.vec3], push: wp.array[float], skin: wp.array[wp.vec3]):
-    """In place per skin vertex v: skin[v] += push[v] normals[v] (m), then push[v] = 0."""
+def apply_push(
+    normals: wp.array[wp.vec3],
+    spread: wp.array[float],
+    push: wp.array[float],
+    skin: wp.array[wp.vec3],
+):
+    """In place per skin vertex v: skin[v] += spread[v] normals[v] (m); push[v] = 0 for the
+    next frame's asks."""
     v = wp.tid()
-    e = push[v]
+    e = spread[v]
     if e > 0.0:
         skin[v] = skin[v] + e * normals[v]
-        push[v] = 0.0
+    push[v] = 0.0
 
 
 @wp.kernel

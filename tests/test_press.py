@@ -153,7 +153,9 @@ def bone_press(skin, faces, points, normals, clearance, facing=0.3, reach=0.03):
         outputs=[push],
         device="cpu",
     )
-    wp.launch(apply_push, len(skin), inputs=[skin_normals], outputs=[push, skin32], device="cpu")
+    wp.launch(
+        apply_push, len(skin), inputs=[skin_normals, push], outputs=[push, skin32], device="cpu"
+    )
     assert not push.numpy().any()  # the pushes are used up for the next frame
     return skin32.numpy().astype(np.float64)
 
