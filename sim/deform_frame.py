@@ -8,7 +8,7 @@ parameters in, so a change of them needs a new recording (`sim.deformer.Deformer
 
 from __future__ import annotations
 
-from sim.deform_model import BONE_PLANES, BONE_PRESS_REACH, PRESS_PLANES
+from sim.deform_model import BONE_PLANES, BONE_PRESS_FACING, BONE_PRESS_REACH, PRESS_PLANES
 
 #: Weight of the neighbours' mean in each offset smoothing step (`SimParams.offset_smoothing`).
 OFFSET_SMOOTHING_RATE = 0.5
@@ -214,7 +214,7 @@ def launch_bone_press(model, data, skin, record: bool = False) -> list:
                 model.faces,
                 data.skin_mesh.id,
                 BONE_PRESS_REACH,
-                model.press_point_facing,
+                BONE_PRESS_FACING,
             ],
             outputs=[data.bone_push],
             device=model.device,

@@ -43,24 +43,16 @@ BONE_REACH = 0.03
 CLEARANCE_BONES = ("patella",)
 #: The bone press (`_build_bone_press`): bone vertices less than BONE_PRESS_DEPTH (m) under
 #: the rest skin, one per BONE_PRESS_SPACING (m) cell of each bone (BONE_PRESS_COARSE_SPACING
-#: deeper than BONE_PRESS_FINE_DEPTH), keep the skin outside them by their rest depth, at
-#: most BONE_PRESS_CLEARANCE (m), looking for the skin within BONE_PRESS_REACH (m), where the
-#: way out and the bone's normal agree (cosine >= BONE_PRESS_FACING, or
-#: BONE_PRESS_DEEP_FACING for points deeper than BONE_PRESS_DEEP at rest), and not where the
-#: skin moves with the bone (its skinning weight on the bone's segment >=
-#: BONE_PRESS_RIGID_WEIGHT). The figures behind them:
-#: - 1 mm rather than the kneecaps' 5 mm: the press acts only where a bone would otherwise
-#:   come through (john walk: sharp folds 0.66 % at 1 mm, 0.85 % at 5 mm);
-#: - 5 cm deep: the top of the shoulder blade, 1-1.5 cm under the skin at rest, came 10 mm
-#:   out in the run, and the head of the arm bone, further in, 15 mm out of the armpit at 170
-#:   degrees of abduction;
-#: - the stricter facing for points deeper than 1.2 cm: skin that reaches them is mostly skin
-#:   folded in, as behind a bent knee; at 0.3 for every point the fold was kept off the femur's
-#:   condyles and the knee at 120 degrees held 1.30 of its volume (1.20 with this split, 1.24
-#:   with the split at 1.5 cm); 0.8 for every point let the shoulder blade 3 mm out in the walk
-#:   (1.2 mm with this split);
-#: - 4 mm cells near the skin rather than 6 mm: a finger's phalanx came 2.04 mm out between
-#:   6 mm samples.
+#: deeper than BONE_PRESS_FINE_DEPTH), keep the skin outside them
+#: by their rest depth, at most BONE_PRESS_CLEARANCE (m), looking for the skin within
+#: BONE_PRESS_REACH (m), where the way out and the bone's normal agree (cosine >=
+#: BONE_PRESS_FACING), and not where the skin moves with the bone (its skinning weight on
+#: the bone's segment >= BONE_PRESS_RIGID_WEIGHT). 1 mm rather than the kneecaps' 5 mm: the
+#: press then acts only where a bone would otherwise come through (john walk: sharp folds
+#: 0.66 % at 1 mm, 0.85 % at 5 mm); 5 cm deep: the top of the shoulder blade, 1-1.5 cm
+#: under the skin at rest, came 10 mm out in the run, and the head of the arm bone, further
+#: in, 15 mm out of the armpit at 170 degrees of abduction; 4 mm cells near the skin rather
+#: than 6 mm: a finger's phalanx came 2.04 mm out between 6 mm samples.
 BONE_PRESS_DEPTH = 0.05
 BONE_PRESS_SPACING = 0.004
 BONE_PRESS_FINE_DEPTH = 0.01
@@ -69,8 +61,6 @@ BONE_PRESS_REACH = 0.03
 BONE_PRESS_CLEARANCE = 0.001
 BONE_PRESS_RIGID_WEIGHT = 0.99
 BONE_PRESS_FACING = 0.3
-BONE_PRESS_DEEP_FACING = 0.8
-BONE_PRESS_DEEP = 0.012
 
 #: Segment -> the child whose twist about the segment's axis it spreads along its length (the
 #: forearm turns with the hand as the radius does in pronation; knee, hip and shoulder likewise).
@@ -388,7 +378,7 @@ class DeformModel:
         Bone clearance: bone_active (int32 skin vertices, or None when off), bone_points,
             bone_normals, bone_point_segments, bone_slots, bone_limit.
         Bone press: press_points (rest bone points, or None when off), press_point_normals,
-            press_point_segments, press_point_clearance, press_point_facing.
+            press_point_segments, press_point_clearance.
         build: `build_key` of the options it was built with; setup_seconds: {"anchors",
             "upload"} seconds.
     """
@@ -778,8 +768,6 @@ def _build_bone_press(model, fitted, params) -> None:
     model.press_point_segments = _array(model, segments[rows], wp.int32)
     clearance = np.minimum(depth[near], BONE_PRESS_CLEARANCE).astype(np.float32)
     model.press_point_clearance = _array(model, clearance, float)
-    facing = np.where(depth[near] < BONE_PRESS_DEEP, BONE_PRESS_FACING, BONE_PRESS_DEEP_FACING)
-    model.press_point_facing = _array(model, facing.astype(np.float32), float)
 
 
 def _measure_rest(model, fitted, params) -> None:

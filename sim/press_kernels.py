@@ -194,14 +194,14 @@ def bone_press_requests(
     skin_faces: wp.array[wp.int32],
     skin_mesh: wp.uint64,
     reach: float,
-    min_facing: wp.array[float],
+    min_facing: float,
     push: wp.array[float],
 ):
     """Per bone point i (rest coordinates and outward normal, moved by its segment): the skin
     must lie at least clearance[i] (m) outside it (`depth_under_skin`, within `reach`, m);
     where it lies closer by e, each vertex of the closest face asks to be pushed out by e
     (push (V,) keeps the largest ask: an atomic max, which does not depend on the order of the
-    threads). Only where the way out and the bone's normal agree (cosine >= min_facing[i]) is
+    threads). Only where the way out and the bone's normal agree (cosine >= `min_facing`) is
     that skin over the bone: in a crease the closest skin can be the other side's (the
     belly's over the thigh's bone). The skin's triangles are larger than the bones' sharp
     features (the trochanters, the edges of the shoulder blades), so the bone is tested
@@ -212,7 +212,7 @@ def bone_press_requests(
     b = rot * bone_points[i] + seg_trans[s]
     d, out, face = depth_under_skin(b, skin_mesh, skin_normals, skin_faces, reach)
     e = clearance[i] - d
-    if face >= 0 and e > 0.0 and wp.dot(out, rot * bone_normals[i]) >= min_facing[i]:
+    if face >= 0 and e > 0.0 and wp.dot(out, rot * bone_normals[i]) >= min_facing:
         f = face * 3
         wp.atomic_max(push, skin_faces[f], e)
         wp.atomic_max(push, skin_faces[f + 1], e)

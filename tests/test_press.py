@@ -148,7 +148,7 @@ def bone_press(skin, faces, points, normals, clearance, facing=0.3, reach=0.03):
             flat,
             mesh.id,
             reach,
-            arr(np.full(n, facing, np.float32), float),
+            facing,
         ],
         outputs=[push],
         device="cpu",
