@@ -42,21 +42,17 @@ BONE_REACH = 0.03
 #: 0.84 %) for bones that the anchoring already keeps inside.
 CLEARANCE_BONES = ("patella",)
 #: The bone press (`_build_bone_press`): bone vertices less than BONE_PRESS_DEPTH (m) under
-#: the rest skin, one per BONE_PRESS_SPACING (m) cell of each bone (BONE_PRESS_COARSE_SPACING
-#: deeper than BONE_PRESS_FINE_DEPTH), keep the skin outside them
+#: the rest skin, one per BONE_PRESS_SPACING (m) cell of each bone, keep the skin outside them
 #: by their rest depth, at most BONE_PRESS_CLEARANCE (m), looking for the skin within
 #: BONE_PRESS_REACH (m), where the way out and the bone's normal agree (cosine >=
 #: BONE_PRESS_FACING), and not where the skin moves with the bone (its skinning weight on
 #: the bone's segment >= BONE_PRESS_RIGID_WEIGHT). 1 mm rather than the kneecaps' 5 mm: the
 #: press then acts only where a bone would otherwise come through (john walk: sharp folds
-#: 0.66 % at 1 mm, 0.85 % at 5 mm); 5 cm deep: the top of the shoulder blade, 1-1.5 cm
-#: under the skin at rest, came 10 mm out in the run, and the head of the arm bone, further
-#: in, 15 mm out of the armpit at 170 degrees of abduction; 4 mm cells near the skin rather
-#: than 6 mm: a finger's phalanx came 2.04 mm out between 6 mm samples.
-BONE_PRESS_DEPTH = 0.05
+#: 0.66 % at 1 mm, 0.85 % at 5 mm); 2 cm deep rather than 1 cm: the top of the shoulder
+#: blade, 1-1.5 cm under the skin at rest, came 10 mm out in the run; 4 mm cells rather than
+#: 6 mm: a finger's phalanx came 2.04 mm out between 6 mm samples.
+BONE_PRESS_DEPTH = 0.02
 BONE_PRESS_SPACING = 0.004
-BONE_PRESS_FINE_DEPTH = 0.01
-BONE_PRESS_COARSE_SPACING = 0.008
 BONE_PRESS_REACH = 0.03
 BONE_PRESS_CLEARANCE = 0.001
 BONE_PRESS_RIGID_WEIGHT = 0.99
@@ -754,11 +750,6 @@ def _build_bone_press(model, fitted, params) -> None:
     # finger): nothing slides there, and the thin skin's faces over them are easily mistaken.
     near = np.isfinite(depth) & (depth > 0.0) & (depth < BONE_PRESS_DEPTH)
     near &= _skin_weight_of(fitted, bones[first], segments[first]) < BONE_PRESS_RIGID_WEIGHT
-    # Deeper points, which need more motion to come through, one per coarser cell.
-    deep = np.flatnonzero(near & (depth >= BONE_PRESS_FINE_DEPTH))
-    coarse = np.floor(bones[first[deep]] / BONE_PRESS_COARSE_SPACING).astype(np.int64)
-    _, keep = np.unique(np.column_stack([bone_of[first[deep]], coarse]), axis=0, return_index=True)
-    near[np.setdiff1d(deep, deep[keep])] = False
     rows = first[near]
     if len(rows) == 0:
         return

@@ -294,12 +294,11 @@ def test_elbow_flexion_bulges_the_biceps_and_stretches_the_triceps(model, deform
 )
 def test_joint_volume_at_120_degrees_beats_lbs(model, deformer, upper, lower):
     """At 120 degrees of flexion the material volume within 10 cm of the joint centre keeps
-    at least 0.93 of rest and gains at most 35 %, closer to rest than usd-core LBS with the
+    at least 0.93 of rest and gains at most 20 %, closer to rest than usd-core LBS with the
     cmu_mb weights. (The offset smoothing that takes the seams out of the hip spreads the skin
     held over the kneecap into the bend, and the bone press holds the skin outside the femoral
-    condyles, the skin folded into the back of the knee too: the knee holds about 1.30 of
-    its rest volume, 1.10 without the press. Its close-ups from the front and the side show
-    no swelling; the volume is the skin's fold kept off the bones.)"""
+    condyles that the bent knee pushes into it, spread one ring: the knee holds about 1.17 of
+    its rest volume, 1.10 without the press; its close-ups show no swelling.)"""
     rot, trans = _flexion(model, upper, lower, 120.0)
     centre = model.joint_heads[_joint(model, lower)]
     tip = model.joint_tails[_joint(model, lower)]
@@ -310,7 +309,7 @@ def test_joint_volume_at_120_degrees_beats_lbs(model, deformer, upper, lower):
     v_rest = material_volume(model.skin_vertices, faces, centre)
     ours = material_volume(deformer.step(rot, trans).skin_points, faces, centre) / v_rest
     lbs = material_volume(lbs_skin(model, rot, trans), faces, centre) / v_rest
-    assert 0.93 <= ours <= 1.35, (ours, lbs)
+    assert 0.93 <= ours <= 1.20, (ours, lbs)
     assert abs(ours - 1.0) < abs(lbs - 1.0), (ours, lbs)
 
 
