@@ -36,8 +36,9 @@ import numpy as np
 #: Muscle surface points deeper outside the skin than this (m) count as outside.
 MUSCLE_OUTSIDE_THRESHOLD = 0.002
 #: Bone vertices further than this (m) inside the rest skin are not tested (they cannot reach
-#: the surface without the skin collapsing by as much).
-BONE_TEST_DEPTH = 0.015
+#: the surface without the skin collapsing by as much). 5 cm, not 1.5: the head of the arm
+#: bone, 2-4 cm inside the armpit at rest, comes 15 mm out of it at 170 degrees of abduction.
+BONE_TEST_DEPTH = 0.05
 #: Bone vertices tested per bone, about (evenly strided; a vertex every few mm).
 BONE_TEST_POINTS = 400
 #: An interior edge whose dihedral angle changes by more than this from rest is a sharp fold.
