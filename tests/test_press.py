@@ -6,23 +6,27 @@ import pytest
 import trimesh
 
 
-def press(skin, faces, points, start, rest_distance, clearance=0.003, steps=8, slack=0.005):
-    """Run `press_tracked` once; returns the pressed points and the tracked vertices."""
+def _arr(values, dtype):
     import warp as wp
 
-    from sim.deform_model import csr, vertex_neighbours
+    return wp.array(np.ascontiguousarray(values), dtype=dtype, device="cpu")
 
-    def arr(values, dtype):
-        return wp.array(np.ascontiguousarray(values), dtype=dtype, device="cpu")
 
-    from sim.press_kernels import press_tracked, vertex_normals
+def _skin_on_device(skin, faces):
+    """The skin (V, 3) and its faces (F, 3) as Warp arrays, its vertex-to-face CSR pair and its
+    vertex normals (`sim.press_kernels.vertex_normals`): (points, flat faces, face offsets,
+    vertex faces, normals)."""
+    import warp as wp
 
-    skin32 = arr(np.asarray(skin, np.float32), wp.vec3)
-    flat = arr(np.asarray(faces, np.int32).ravel(), wp.int32)
+    from sim.deform_model import csr
+    from sim.press_kernels import vertex_normals
+
+    skin32 = _arr(np.asarray(skin, np.float32), wp.vec3)
+    flat = _arr(np.asarray(faces, np.int32).ravel(), wp.int32)
     corners = np.asarray(faces).ravel()
     rows = np.repeat(np.arange(len(faces)), 3)
     offsets, face_ids, _ = csr(corners, rows, np.zeros(len(rows)), len(skin))
-    face_offsets, vertex_faces = arr(offsets, wp.int32), arr(face_ids, wp.int32)
+    face_offsets, vertex_faces = _arr(offsets, wp.int32), _arr(face_ids, wp.int32)
     normals = wp.empty(len(skin), dtype=wp.vec3, device="cpu")
     wp.launch(
         vertex_normals,
@@ -31,6 +35,18 @@ def press(skin, faces, points, start, rest_distance, clearance=0.003, steps=8, s
         outputs=[normals],
         device="cpu",
     )
+    return skin32, flat, face_offsets, vertex_faces, normals
+
+
+def press(skin, faces, points, start, rest_distance, clearance=0.003, steps=8, slack=0.005):
+    """Run `press_tracked` once; returns the pressed points and the tracked vertices."""
+    import warp as wp
+
+    from sim.deform_model import vertex_neighbours
+    from sim.press_kernels import press_tracked
+
+    arr = _arr
+    skin32, flat, face_offsets, vertex_faces, normals = _skin_on_device(skin, faces)
     offsets, neighbours = vertex_neighbours(faces, len(skin))
     mesh = wp.Mesh(points=skin32, indices=flat)
     n = len(points)
@@ -112,25 +128,10 @@ def bone_press(skin, faces, points, normals, clearance, facing=0.3, reach=0.03):
     """Run the bone press once on `skin` (identity motion): the pushed skin (V, 3)."""
     import warp as wp
 
-    from sim.deform_model import csr
-    from sim.press_kernels import apply_push, bone_press_requests, vertex_normals
+    from sim.press_kernels import apply_push, bone_press_requests
 
-    def arr(values, dtype):
-        return wp.array(np.ascontiguousarray(values), dtype=dtype, device="cpu")
-
-    skin32 = arr(np.asarray(skin, np.float32), wp.vec3)
-    flat = arr(np.asarray(faces, np.int32).ravel(), wp.int32)
-    corners = np.asarray(faces).ravel()
-    rows = np.repeat(np.arange(len(faces)), 3)
-    offsets, face_ids, _ = csr(corners, rows, np.zeros(len(rows)), len(skin))
-    skin_normals = wp.empty(len(skin), dtype=wp.vec3, device="cpu")
-    wp.launch(
-        vertex_normals,
-        len(skin),
-        inputs=[skin32, flat, arr(offsets, wp.int32), arr(face_ids, wp.int32)],
-        outputs=[skin_normals],
-        device="cpu",
-    )
+    arr = _arr
+    skin32, flat, _, _, skin_normals = _skin_on_device(skin, faces)
     mesh = wp.Mesh(points=skin32, indices=flat)
     push = wp.zeros(len(skin), dtype=float, device="cpu")
     n = len(points)
