@@ -69,9 +69,9 @@ BONE_WEIGHTS = ("auto", "skin", "distance")
 MIN_SKIN_WEIGHT = 1e-3
 #: Painted skin weights give way to the distance blend where the bones they follow are all
 #: farther than PAINTED_FAR_RATIO times the nearest bone plus PAINTED_FAR_M (m), fully
-#: PAINTED_FAR_BLEND_M / 2 beyond that (`far_painted_share`). On john that is 69 vertices:
-#: the inner wall of the mouth beside the neck vertebrae, the skin over the shoulder blades
-#: and two over the sacrum.
+#: PAINTED_FAR_BLEND_M / 2 beyond that (`far_painted_share`). On john 104 vertices give way
+#: in part or in full: the inner wall of the mouth beside the neck vertebrae, the skin over
+#: the shoulder blades and two over the sacrum.
 PAINTED_FAR_RATIO = 2.0
 PAINTED_FAR_M = 0.01
 PAINTED_FAR_BLEND_M = 0.01

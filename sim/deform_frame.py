@@ -12,12 +12,12 @@ from sim.deform_model import BONE_PLANES, BONE_PRESS_FACING, BONE_PRESS_REACH, P
 
 #: Weight of the neighbours' mean in each offset smoothing step (`SimParams.offset_smoothing`).
 OFFSET_SMOOTHING_RATE = 0.5
-#: Moves per frame of each muscle surface point's nearest skin vertex (`press_tracked`).
 #: The share of a bone press push its ring of neighbours gets: on the john walk the sharp
 #: folds are 0.74 % without the spreading, 0.61 % at 0.5 (LBS 0.45 %). One ring rather than
 #: two (0.59 %): with two, the skin pushed out round the raised shoulder of mary's 170 degree
 #: abduction let a deltoid point 11 mm out (6 mm with one).
 PUSH_SHARE = 0.5
+#: Moves per frame of each muscle surface point's nearest skin vertex (`press_tracked`).
 TRACK_STEPS = 8
 #: A muscle surface point whose tracked skin vertex is this much (m) further than at rest asks the
 #: skin's BVH for its closest point instead (`press_tracked`).
