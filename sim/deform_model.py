@@ -52,6 +52,13 @@ CLEARANCE_BONES = ("patella",)
 #: blade, 1-1.5 cm under the skin at rest, came 10 mm out in the run; 4 mm cells rather than
 #: 6 mm: a finger's phalanx came 2.04 mm out between 6 mm samples.
 BONE_PRESS_DEPTH = 0.02
+#: Bones (name contains one of these) pressed from deeper, BONE_PRESS_DEEP_DEPTH (m): the
+#: head of the arm bone lies 3-4 cm under the armpit's skin at rest, and with the arm raised
+#: past 150 degrees that skin, which follows the chest, folds onto it; the neck vertebrae of
+#: a thick neck (max) lie 2-3 cm behind the mouth's inner wall, which follows the head (max
+#: walk: 13.1 mm into the mouth with the humerus alone, 6.4 mm with the neck too).
+BONE_PRESS_DEEP_BONES = ("humerus", "cervical")
+BONE_PRESS_DEEP_DEPTH = 0.05
 BONE_PRESS_SPACING = 0.004
 BONE_PRESS_REACH = 0.03
 BONE_PRESS_CLEARANCE = 0.001
@@ -720,6 +727,9 @@ def _build_bone_press(model, fitted, params) -> None:
     offsets = np.asarray(fitted.bone_vertex_offsets, dtype=np.int64)
     segments = np.repeat(np.asarray(fitted.bone_segments, np.int32), np.diff(offsets))
     bone_of = np.repeat(np.arange(len(offsets) - 1), np.diff(offsets))
+    deep_bone = np.array(
+        [any(key in name for key in BONE_PRESS_DEEP_BONES) for name in fitted.bone_names]
+    )
     cells = np.floor(bones / BONE_PRESS_SPACING).astype(np.int64)
     _, first = np.unique(np.column_stack([bone_of, cells]), axis=0, return_index=True)
     first = np.sort(first)
@@ -739,7 +749,7 @@ def _build_bone_press(model, fitted, params) -> None:
             mesh.id,
             _array(model, rest_normals.astype(np.float32), wp.vec3),
             _array(model, skin_faces.ravel(), wp.int32),
-            BONE_PRESS_DEPTH,
+            max(BONE_PRESS_DEPTH, BONE_PRESS_DEEP_DEPTH),
         ],
         outputs=[dist],
         device=model.device,
@@ -748,7 +758,8 @@ def _build_bone_press(model, fitted, params) -> None:
     # Bones outside the rest skin (a fit without `fit_bones_inside`) are left where they are,
     # and so are bones whose skin moves with them (the skull under the face, the middle of a
     # finger): nothing slides there, and the thin skin's faces over them are easily mistaken.
-    near = np.isfinite(depth) & (depth > 0.0) & (depth < BONE_PRESS_DEPTH)
+    limit = np.where(deep_bone[bone_of[first]], BONE_PRESS_DEEP_DEPTH, BONE_PRESS_DEPTH)
+    near = np.isfinite(depth) & (depth > 0.0) & (depth < limit)
     near &= _skin_weight_of(fitted, bones[first], segments[first]) < BONE_PRESS_RIGID_WEIGHT
     rows = first[near]
     if len(rows) == 0:
