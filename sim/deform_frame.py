@@ -304,9 +304,10 @@ def launch_muscle_surface(model, data, skin, press: bool, record: bool = False) 
     return [normals, surface, tracked]
 
 
-def launch_smoothing(model, data, steps: int) -> list:
+def launch_smoothing(model, data, steps: int, limit: float) -> list:
     """Recorded launches of the offset smoothing (`SimParams.offset_smoothing`): offsets of
-    the anchored skin from its linear blend skinning, `steps` Jacobi smoothing steps, and
+    the anchored skin from its linear blend skinning, at most `limit` (m,
+    `SimParams.offset_limit`) long, `steps` Jacobi smoothing steps, and
     the targets skinned + smoothed offsets, all over the vertices it can change."""
     import warp as wp
 
@@ -326,6 +327,7 @@ def launch_smoothing(model, data, steps: int) -> list:
                 data.rot,
                 data.trans,
                 model.lbs_count,
+                limit,
             ],
             outputs=[data.skinned, data.offsets[0]],
             device=dev,
@@ -536,7 +538,7 @@ def record_frame(model, data, params) -> tuple[list, object]:
     # smoothing spreads the push around).
     smooth = launch_bone_clearance(model, data, data.target, record=True)
     if p.offset_smoothing > 0:
-        smooth += launch_smoothing(model, data, p.offset_smoothing)
+        smooth += launch_smoothing(model, data, p.offset_smoothing, p.offset_limit)
     target = data.target if smooth else data.anchored
     relax, current = _record_relax(model, data, p, target)
     volume, current = _record_volume(model, data, p, current, target)

@@ -578,12 +578,16 @@ def skinning_offsets(
     seg_rot: wp.array[wp.mat33],
     seg_trans: wp.array[wp.vec3],
     n_influences: int,
+    limit: float,
     skinned: wp.array[wp.vec3],
     offsets: wp.array[wp.vec3],
 ):
     """Per vertex v of `active`: its linear-blend-skinned point L = sum_k w_k (R_k p + t_k)
     (slots v*K .. v*K+K-1 of the skin's own weights) and the anchored point's offset from it,
-    anchored[v] - L."""
+    anchored[v] - L, cut to at most `limit` (m) long: the anatomy bulges the skin and keeps
+    its joints' shape by a few centimetres, and an offset longer than that is a muscle part
+    whose action line cuts across a deep bend (a thigh muscle's in a squat), which the skin
+    anchored to it would follow through the thigh."""
     v = active[wp.tid()]
     p = rest[v]
     acc = wp.vec3(0.0, 0.0, 0.0)
@@ -595,7 +599,11 @@ def skinning_offsets(
             acc += w * (seg_rot[j] * p + seg_trans[j])
         slot += 1
     skinned[v] = acc
-    offsets[v] = anchored[v] - acc
+    offset = anchored[v] - acc
+    length = wp.length(offset)
+    if length > limit:
+        offset = offset * (limit / length)
+    offsets[v] = offset
 
 
 @wp.kernel

@@ -77,11 +77,11 @@ class SimParams:
     smoothed vertex set), bone_clearance (the bone planes and their clearances) and
     muscle_clearance (the press planes' clearances). The others are step parameters:
     edge_stiffness, anchor_stiffness, bulge_gain, damping, inertia, twist_share,
-    bone_twist_share, volume_restore, min_area_scale and press_muscles. The frame's launches are
-    recorded with their values baked in, so setting `Deformer.params` records the frame again
-    for the next step. Inertia and bone_twist_share also decide, with `skip_rigid`, which
-    vertices the relaxation may skip: switching either between 0 and a positive value there
-    is a build change too.
+    bone_twist_share, volume_restore, min_area_scale, offset_limit and press_muscles. The
+    frame's launches are recorded with their values baked in, so setting `Deformer.params`
+    records the frame again for the next step. Inertia and bone_twist_share also decide, with
+    `skip_rigid`, which vertices the relaxation may skip: switching either between 0 and a
+    positive value there is a build change too.
 
     Attributes:
         edge_stiffness: weight of each skin edge spring in the Jacobi update (>= 0).
@@ -111,6 +111,9 @@ class SimParams:
             offsets from the skin's own linear blend skinning before the relaxation: the
             anatomy's bulges and joint shapes are smooth, the crinkles where neighbouring
             vertices follow different muscle parts are not (0: the anchored skin as it is).
+        offset_limit: longest offset (m, > 0) of the anchored skin from its linear blend
+            skinning that the smoothing takes (a longer one is shortened to it): a muscle part
+            whose action line cuts across a deep bend no longer drags the skin through the limb.
         bone_clearance: least distance (m, >= 0) the skin keeps from the kneecaps, at most what
             it had at rest (`sim.press_kernels.bone_clearance`). Negative: off, with the bone
             press (`sim.deform_model.BONE_PRESS_CLEARANCE`: every bone keeps the skin outside
@@ -141,6 +144,13 @@ class SimParams:
     volume_radius: float = 0.13
     min_area_scale: float = 0.1
     offset_smoothing: int = 8
+    # 10 cm: john's squat tore the thigh open over the femur (8.3 mm of bone out) where the
+    # skin followed the rectus femoris and the tensor fasciae latae 6-15 cm away from its
+    # skinning (1.4 mm with the limit). Shorter limits cut offsets the anatomy needs: at 3 cm
+    # the mouth's inner wall, which follows the neck rather than its painted head, let the
+    # neck vertebrae 3.5 mm into john's mouth in the walk (1.2 mm); at 5 and 7 cm max's
+    # shoulder blade came 6.1 and 3.4 mm out with the arm raised forward 170 degrees.
+    offset_limit: float = 0.1
     bone_clearance: float = 0.005
     press_muscles: bool = True
     muscle_clearance: float = 0.003
@@ -193,6 +203,7 @@ class SimParams:
                 f"sim parameter press_muscles: expected true or false, got {self.press_muscles!r}"
             )
         number("muscle_clearance", 0.0, False)
+        number("offset_limit", 0.0, True)
         if not (
             isinstance(self.bone_clearance, int | float)
             and not isinstance(self.bone_clearance, bool)

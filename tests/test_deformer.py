@@ -179,6 +179,7 @@ def _areas(axes) -> np.ndarray:
         ({"volume_restore": 3.0}, "volume_restore"),
         ({"volume_radius": 0.0}, "volume_radius"),
         ({"min_area_scale": 0.0}, "min_area_scale"),
+        ({"offset_limit": 0.0}, "offset_limit"),
     ],
 )
 def test_bad_sim_params_name_the_field(change, field):
@@ -282,6 +283,43 @@ def test_elbow_flexion_bulges_the_biceps_and_stretches_the_triceps(model, deform
         m = names.index(name)
         assert bent.muscle_lengths[m] > 1.02 * rest_len[m], name
         assert (_areas(bent.slice_axes[m]) < 0.999 * _areas(rest.slice_axes[m])).all(), name
+
+
+def test_skinning_offsets_are_cut_to_the_offset_limit():
+    """Two vertices skinned rigidly to one segment that did not move: one anchored 10 cm from
+    its skinned place gets an offset 5 cm long in the same direction, one 1 cm off keeps it."""
+    import warp as wp
+
+    from sim.deform_kernels import skinning_offsets
+
+    def arr(values, dtype):
+        return wp.array(np.asarray(values), dtype=dtype, device="cpu")
+
+    rest = np.array([[0.0, 0.0, 1.0], [0.2, 0.0, 1.0]], np.float32)
+    moved = rest + np.array([[0.06, 0.0, 0.08], [0.0, 0.01, 0.0]], np.float32)
+    skinned = wp.empty(2, dtype=wp.vec3, device="cpu")
+    offsets = wp.empty(2, dtype=wp.vec3, device="cpu")
+    wp.launch(
+        skinning_offsets,
+        2,
+        inputs=[
+            arr([0, 1], wp.int32),
+            arr(moved, wp.vec3),
+            arr(rest, wp.vec3),
+            arr([0, 0], wp.int32),
+            arr([1.0, 1.0], float),
+            arr(np.eye(3, dtype=np.float32)[None], wp.mat33),
+            arr(np.zeros((1, 3), np.float32), wp.vec3),
+            1,
+            0.05,
+        ],
+        outputs=[skinned, offsets],
+        device="cpu",
+    )
+    out = offsets.numpy()
+    np.testing.assert_allclose(out[0], [0.03, 0.0, 0.04], atol=1e-6)
+    np.testing.assert_allclose(out[1], [0.0, 0.01, 0.0], atol=1e-6)
+    np.testing.assert_allclose(skinned.numpy(), rest, atol=1e-7)
 
 
 # --- skin against linear blend skinning -------------------------------------------------------
