@@ -22,6 +22,10 @@ TRACK_STEPS = 8
 #: A muscle surface point whose tracked skin vertex is this much (m) further than at rest asks the
 #: skin's BVH for its closest point instead (`press_tracked`).
 TRACK_SLACK = 0.005
+#: ... and so does one less than this (m) under its vertex's tangent plane where a triangle of
+#: that vertex is folded over (`press_tracked`): in john's sit a buttock muscle point came
+#: 14 mm out through the hip's crease without it, 5.6 mm with it.
+TRACK_NEAR = 0.015
 #: Newton steps of the volume-keeping bulge factor (`sim.deform_kernels.bulge_factors`).
 BULGE_NEWTON_STEPS = 4
 
@@ -294,6 +298,7 @@ def launch_muscle_surface(model, data, skin, press: bool, record: bool = False) 
             model.rest_distance,
             data.skin_mesh.id,
             TRACK_SLACK,
+            TRACK_NEAR,
             PRESS_PLANES,
             TRACK_STEPS,
         ],

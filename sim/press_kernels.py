@@ -19,6 +19,12 @@ same frames before them since the last `Deformer.reset`) give the same bits.
 
 import warp as wp
 
+#: The inside test (`inside_by_rays`): longest ray (m, longer than any body), most crossings
+#: counted along one ray, and the step past each crossing (m).
+RAY_LENGTH = wp.constant(10.0)
+RAY_HITS = wp.constant(16)
+RAY_STEP = wp.constant(1.0e-5)
+
 
 @wp.kernel
 def vertex_normals(
@@ -133,6 +139,44 @@ def bone_clearance(
 
 
 @wp.func
+def crossings_along(skin_mesh: wp.uint64, b: wp.vec3, direction: wp.vec3):
+    """The skin's winding number at b counted along one ray: +1 for every triangle the ray
+    leaves through (hit from its back), -1 for every one it enters (at most RAY_HITS)."""
+    count = int(0)
+    origin = b
+    hits = int(0)
+    while hits < RAY_HITS:
+        q = wp.mesh_query_ray(skin_mesh, origin, direction, RAY_LENGTH)
+        if q.result:
+            if q.sign < 0.0:
+                count += 1
+            else:
+                count -= 1
+            origin = origin + (q.t + RAY_STEP) * direction
+            hits += 1
+        else:
+            hits = RAY_HITS
+    return count
+
+
+@wp.func
+def inside_by_rays(skin_mesh: wp.uint64, b: wp.vec3):
+    """Whether b lies inside the skin: along most of three rays in generic directions (those
+    of `fitting.criteria_kernels.SKIN_RAYS`) the skin winds round b (`crossings_along` > 0),
+    so a point inside two overlapping sheets of skin (a thigh pressed into the belly) is
+    inside, as the generalised winding number of `sim.layer_metrics` has it."""
+    votes = int(0)
+    if crossings_along(skin_mesh, b, wp.normalize(wp.vec3(1.0, 1.0, 1.0))) > 0:
+        votes += 1
+    if crossings_along(skin_mesh, b, wp.normalize(wp.vec3(-0.3, 0.81, -0.5))) > 0:
+        votes += 1
+    if votes == 1:
+        if crossings_along(skin_mesh, b, wp.normalize(wp.vec3(0.7, -0.2, -0.68))) > 0:
+            votes += 1
+    return votes >= 2
+
+
+@wp.func
 def depth_under_skin(
     b: wp.vec3,
     skin_mesh: wp.uint64,
@@ -144,7 +188,8 @@ def depth_under_skin(
     distance to the closest skin point c, signed by the skin's normal there (the vertex normals
     interpolated, which do not depend on which of several equally near faces is found, as a
     face's own normal would in a crease), that normal, and the closest face (-1: none within
-    `reach`). Half the cost of the pseudo-normal sign query."""
+    `reach`). Half the cost of the pseudo-normal sign query; where that normal says outside,
+    `inside_by_rays` decides (a few points a frame)."""
     q = wp.mesh_query_point_no_sign(skin_mesh, b, reach)
     if q.result:
         f = q.face * 3
@@ -159,7 +204,10 @@ def depth_under_skin(
             c = wp.mesh_eval_position(skin_mesh, q.face, q.u, q.v)
             d = wp.length(c - b)
             if wp.dot(c - b, n) < 0.0:
-                d = -d
+                # In a tight crease (the armpit, the groin) the interpolated normal can face
+                # the wrong way; rays settle whether b is really outside.
+                if not inside_by_rays(skin_mesh, b):
+                    d = -d
             return d, n, q.face
     return 0.0, wp.vec3(0.0), -1
 
@@ -269,6 +317,7 @@ def press_tracked(
     rest_distance: wp.array[float],
     skin_mesh: wp.uint64,
     slack: float,
+    near: float,
     n_planes: int,
     steps: int,
     nearest: wp.array[wp.int32],
@@ -281,12 +330,18 @@ def press_tracked(
        neighbours) towards points[i]: at most `steps` moves, each to the nearest neighbour
        while that is nearer.
     2. If the vertex found is more than `slack` (m) further from the point than the point was
-       from the skin at rest (rest_distance[i]), the walk may be caught in a fold: the skin's
-       BVH (`skin_mesh`, refitted this frame) gives the closest skin point instead, its
-       nearest corner becomes the vertex, and a point outside the skin there (sign of the
-       query) is put clearance[i] under that closest point along its triangle's normal.
+       from the skin at rest (rest_distance[i]), or the point is less than `near` (m) under
+       its tangent plane and one of its triangles is turned against its normal, the walk may
+       be caught in a fold: the skin's BVH (`skin_mesh`, refitted this frame) gives the
+       closest skin point instead, its nearest corner becomes the vertex, and a point outside
+       the skin there (sign of the query) is put clearance[i] under that closest point along
+       its triangle's normal.
     3. The point is taken below the tangent planes of the vertex, of its neighbours and of its
-       triangles by clearance[i], one after the other as in `muscle_surface`.
+       triangles by clearance[i], one after the other as in `muscle_surface`, skipping the
+       planes that face against the vertex's normal (folded skin).
+    4. Where the skin is folded (steps 2 or 3), rays (`inside_by_rays`) check that the point
+       ended inside; one left outside goes through its closest skin point to clearance[i]
+       beyond it.
 
     The walk starts from the last frame's vertex, so it follows the skin as it slides over the
     muscles: where a muscle's chord cuts across the inside of a bend (behind the knee, in the
@@ -324,7 +379,24 @@ def press_tracked(
             step += 1
     c = clearance[i]
     reach = wp.sqrt(best)
-    if reach > rest_distance[i] + slack:
+    # A walk that ends in a fold (a triangle of its vertex turned against the vertex's normal,
+    # the hip's crease in a sit) may have stopped short of nearer skin across the fold.
+    up = skin_normals[v]
+    folded = bool(False)
+    if wp.dot(x - skin[v], up) > -near:
+        k = vertex_face_offsets[v]
+        while k < vertex_face_offsets[v + 1]:
+            f = vertex_faces[k]
+            a = skin[skin_faces[3 * f]]
+            if (
+                wp.dot(
+                    wp.cross(skin[skin_faces[3 * f + 1]] - a, skin[skin_faces[3 * f + 2]] - a), up
+                )
+                < 0.0
+            ):
+                folded = True
+            k += 1
+    if reach > rest_distance[i] + slack or folded:
         hit = wp.mesh_query_point(skin_mesh, x, reach + slack)
         if hit.result:
             f = hit.face
@@ -341,17 +413,24 @@ def press_tracked(
                 if wp.length(normal) > 0.0:
                     x = closest - c * wp.normalize(normal)
     nearest[i] = v
-    normal = skin_normals[v]
-    e = wp.dot(x - skin[v], normal) + c
+    up = skin_normals[v]
+    e = wp.dot(x - skin[v], up) + c
     if e > 0.0:
-        x = x - e * normal
+        x = x - e * up
+    # A plane that faces against the vertex's normal belongs to skin folded over in a crease
+    # (the hip's in a sit): its "below" can be outside (pressing under it pushed a buttock
+    # muscle point 3.5 cm out through the fold), so it is skipped, and where one was, rays
+    # tell whether the point ended inside.
     k = neighbour_offsets[v]
     while k < neighbour_offsets[v + 1]:
         u = neighbours[k]
         normal = skin_normals[u]
         e = wp.dot(x - skin[u], normal) + c
         if e > 0.0:
-            x = x - e * normal
+            if wp.dot(normal, up) > 0.0:
+                x = x - e * normal
+            else:
+                folded = True
         k += 1
     k = vertex_face_offsets[v]
     while k < vertex_face_offsets[v + 1]:
@@ -363,6 +442,18 @@ def press_tracked(
             normal = normal / length
             e = wp.dot(x - a, normal) + c
             if e > 0.0:
-                x = x - e * normal
+                if wp.dot(normal, up) > 0.0:
+                    x = x - e * normal
+                else:
+                    folded = True
         k += 1
+    if folded and not inside_by_rays(skin_mesh, x):
+        # Outside in a fold, where no normal can be trusted: through the closest skin point
+        # to the clearance beyond it.
+        hit = wp.mesh_query_point_no_sign(skin_mesh, x, RAY_LENGTH)
+        if hit.result:
+            closest = wp.mesh_eval_position(skin_mesh, hit.face, hit.u, hit.v)
+            gap = closest - x
+            if wp.length(gap) > 0.0:
+                x = closest + c * wp.normalize(gap)
     points[i] = x

@@ -38,7 +38,9 @@ def _skin_on_device(skin, faces):
     return skin32, flat, face_offsets, vertex_faces, normals
 
 
-def press(skin, faces, points, start, rest_distance, clearance=0.003, steps=8, slack=0.005):
+def press(
+    skin, faces, points, start, rest_distance, clearance=0.003, steps=8, slack=0.005, near=0.015
+):
     """Run `press_tracked` once; returns the pressed points and the tracked vertices."""
     import warp as wp
 
@@ -68,6 +70,7 @@ def press(skin, faces, points, start, rest_distance, clearance=0.003, steps=8, s
             arr(np.asarray(rest_distance, np.float32), float),
             mesh.id,
             slack,
+            near,
             1,
             steps,
         ],
@@ -107,7 +110,21 @@ def test_the_tracked_vertex_walks_to_the_skin_that_slid_under_the_point():
     assert np.allclose(pressed, points, atol=1e-6)
 
 
-@pytest.mark.parametrize("pose", ["hip_flexion_110", "squat", "arms_overhead"])
+def test_a_triangle_folded_over_does_not_push_a_point_out_through_it():
+    """One triangle of the skin around the tracked vertex turned over, as the skin of a crease
+    folds (its normal now points into the body): a point 2 cm under that vertex stays where it
+    is. Pressed under the folded triangle's plane it would go 2 cm out of the skin."""
+    sphere = trimesh.creation.icosphere(subdivisions=3)
+    faces = np.array(sphere.faces)
+    turned = np.flatnonzero((faces == 0).any(axis=1))[0]
+    faces[turned] = faces[turned][::-1]
+    point = sphere.vertices[:1] * 0.98
+    pressed, nearest = press(sphere.vertices, faces, point, [0], [0.02])
+    assert nearest[0] == 0
+    np.testing.assert_allclose(pressed, point, atol=1e-6)
+
+
+@pytest.mark.parametrize("pose", ["hip_flexion_110", "sit", "squat", "arms_overhead"])
 def test_deep_poses_keep_the_muscles_under_the_skin(pose, john_model):
     """The real body ramped into a deep pose: few muscle points more than 2 mm out, none far."""
     from sim.app.rom import pose_motion, select_poses
@@ -124,14 +141,43 @@ def test_deep_poses_keep_the_muscles_under_the_skin(pose, john_model):
     assert depth.max() < 0.012
 
 
-def bone_press(skin, faces, points, normals, clearance, facing=0.3, reach=0.03):
-    """Run the bone press once on `skin` (identity motion): the pushed skin (V, 3)."""
+def test_the_squat_keeps_the_thigh_bone_under_the_skin(john_model):
+    """John's squat: the skin anchored to the thigh muscles whose action lines cut across the
+    bent knee went up to 15 cm from its skinning and opened the thigh over the femur (8.3 mm
+    of bone out); with the offsets cut to `offset_limit` (10 cm) no femur vertex is more than
+    2 mm further out than at rest (1.4 mm)."""
+    from sim.app.rom import pose_motion, select_poses
+    from sim.deformer import Deformer
+    from sim.layer_metrics import outside_depths
+
+    model = john_model
+    squat = select_poses("squat")[0]
+    deformer = Deformer(model)
+    for share in np.linspace(0.0, 1.0, 7):
+        rot, trans = pose_motion(model.skeleton, squat, share)
+        state = deformer.step(rot, trans)
+    offsets = np.asarray(model.bone_vertex_offsets)
+    for name in ("r_femur", "l_femur"):
+        b = model.bone_names.index(name)
+        rest = np.asarray(model.bone_vertices)[offsets[b] : offsets[b + 1]]
+        seg = model.bone_segments[b]
+        moved = rest @ rot[seg].T + trans[seg]
+        before = outside_depths(model.skin_vertices, model.skin_faces, rest)
+        now = outside_depths(state.skin_points, model.skin_faces, moved)
+        assert (now - before).max() < 0.002, (name, (now - before).max())
+
+
+def bone_press(skin, faces, points, normals, clearance, facing=0.3, reach=0.03, flip_normals=False):
+    """Run the bone press once on `skin` (identity motion): the pushed skin (V, 3). With
+    `flip_normals` the skin's vertex normals are turned inward, as in a tight crease."""
     import warp as wp
 
     from sim.press_kernels import apply_push, bone_press_requests
 
     arr = _arr
     skin32, flat, _, _, skin_normals = _skin_on_device(skin, faces)
+    if flip_normals:
+        skin_normals = arr(-skin_normals.numpy(), wp.vec3)
     mesh = wp.Mesh(points=skin32, indices=flat)
     push = wp.zeros(len(skin), dtype=float, device="cpu")
     n = len(points)
@@ -182,6 +228,18 @@ def test_bone_press_pushes_the_skin_out_over_a_bone_that_comes_through():
     assert np.all(sphere.vertices[moved, 2] > 0.095)
     away = bone_press(sphere.vertices, sphere.faces, top, -up, 0.001)
     np.testing.assert_allclose(away, sphere.vertices, atol=1e-7)
+
+
+def test_bone_press_asks_rays_where_the_skin_normal_says_the_bone_is_out():
+    """The skin's interpolated normals turned inward (as they turn in the armpit's crease) say
+    that a bone point 5 mm inside a sphere of skin is 5 mm outside; rays show it inside, and it
+    pushes nothing. Trusting the normals pushed that skin 6 mm out, every frame, in mary's run."""
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=0.1)
+    inside = np.array([[0.0, 0.0, 0.095]])
+    pushed = bone_press(
+        sphere.vertices, sphere.faces, inside, [[0.0, 0.0, -1.0]], 0.001, flip_normals=True
+    )
+    np.testing.assert_allclose(pushed, sphere.vertices, atol=1e-7)
 
 
 def test_spread_push_reaches_one_ring_further_at_half_height():
