@@ -332,11 +332,10 @@ def test_skinning_offsets_are_cut_to_the_offset_limit():
 )
 def test_joint_volume_at_120_degrees_beats_lbs(model, deformer, upper, lower):
     """At 120 degrees of flexion the material volume within 10 cm of the joint centre keeps
-    at least 0.93 of rest and gains at most 20 %, closer to rest than usd-core LBS with the
+    at least 0.93 of rest and gains at most 15 %, closer to rest than usd-core LBS with the
     cmu_mb weights. (The offset smoothing that takes the seams out of the hip spreads the skin
-    held over the kneecap into the bend, and the bone press holds the skin outside the femoral
-    condyles that the bent knee pushes into it, spread one ring: the knee holds about 1.17 of
-    its rest volume, 1.10 without the press; its close-ups show no swelling.)"""
+    held over the kneecap into the bend: the knee holds about 1.10 of its rest volume. It held
+    1.17 while the bone press trusted the skin's normals in the folded skin behind the knee.)"""
     rot, trans = _flexion(model, upper, lower, 120.0)
     centre = model.joint_heads[_joint(model, lower)]
     tip = model.joint_tails[_joint(model, lower)]
@@ -347,7 +346,7 @@ def test_joint_volume_at_120_degrees_beats_lbs(model, deformer, upper, lower):
     v_rest = material_volume(model.skin_vertices, faces, centre)
     ours = material_volume(deformer.step(rot, trans).skin_points, faces, centre) / v_rest
     lbs = material_volume(lbs_skin(model, rot, trans), faces, centre) / v_rest
-    assert 0.93 <= ours <= 1.20, (ours, lbs)
+    assert 0.93 <= ours <= 1.15, (ours, lbs)
     assert abs(ours - 1.0) < abs(lbs - 1.0), (ours, lbs)
 
 
