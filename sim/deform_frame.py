@@ -23,8 +23,9 @@ TRACK_STEPS = 8
 #: skin's BVH for its closest point instead (`press_tracked`).
 TRACK_SLACK = 0.005
 #: ... and so does one less than this (m) under its vertex's tangent plane where a triangle of
-#: that vertex is folded over (`press_tracked`): in john's sit a buttock muscle point came
-#: 14 mm out through the hip's crease without it, 5.6 mm with it.
+#: that vertex is folded over (`press_tracked`). Before the ray check of folded points existed
+#: it took john's sit from 14 mm of muscle out at the crotch to 5.6 mm; with that check the
+#: deep poses measure the same without it (john's sit 0 mm either way).
 TRACK_NEAR = 0.015
 #: Newton steps of the volume-keeping bulge factor (`sim.deform_kernels.bulge_factors`).
 BULGE_NEWTON_STEPS = 4
