@@ -40,6 +40,14 @@ back to within a centimetre of the neck vertebrae, to the head alone, and a nod 
 wall through the vertebrae (john walk: 26 mm beyond rest); there the distance blend takes over.
 The rest position is the anchor of every segment, as for any bone anchor.
 
+Far skin: a vertex of the pelvis or a thigh (`FAR_SKIN_SEGMENTS`) farther than `far_skin` from
+every muscle and bone (the groin and the perineum, 3.5-8 cm from the adductors on john) is no
+more moved by its
+nearest muscle part than by its neighbours': anchored to it alone, the perineum followed the
+left and the right adductor as the thighs swung apart and folded between them. Over
+`far_skin_blend` such a vertex's anchors give way to its skinning, the weights a bone-only
+vertex takes (`far_skin_share`, `_fade_far_skin`).
+
 Springs: every skin edge, with its rest length, as an edge list and as a CSR adjacency (both
 directions) for the deterministic Jacobi gather of `sim.deform_kernels.relax_springs`.
 
@@ -75,6 +83,12 @@ MIN_SKIN_WEIGHT = 1e-3
 PAINTED_FAR_RATIO = 2.0
 PAINTED_FAR_M = 0.01
 PAINTED_FAR_BLEND_M = 0.01
+#: The segments whose far skin gives way to its skinning (`AnchorParams.far_skin`): a vertex
+#: whose largest LBS weight is on one of these. The pelvis and the thighs: there the far skin
+#: (the groin, the perineum) lies between two limbs that swing apart. Not the shoulder: the far
+#: skin of the armpit is what the shoulder's muscles hold up when the arm rises (with it, max's
+#: shoulder blade came 2.4 mm out at 170 degrees of forward flexion, 0.6 without).
+FAR_SKIN_SEGMENTS = ("Hips", "LHipJoint", "RHipJoint", "LeftUpLeg", "RightUpLeg")
 #: Prefix of the `Anchors.to_arrays` keys.
 ARRAY_PREFIX = "anchor_"
 
@@ -111,6 +125,10 @@ class AnchorParams:
             neck vertebrae). On the CMU walk "skin" flips fewer triangles (most of the
             difference under the chin) and lowers the RMS edge strain; on a user skin's
             fallback weights it raises the strain.
+        far_skin: a vertex farther than this (m, >= 0; inf: never) from every muscle and bone
+            gives way to its skinning (`far_skin_share`): the skin's painted weights where
+            `bone_weights` takes them, else its nearest bone.
+        far_skin_blend: ... fully this much (m, > 0) farther.
     """
 
     k_nearest: int = 3
@@ -130,6 +148,13 @@ class AnchorParams:
     newton_tol: float = 1e-9
     max_dist: float = 1.0
     bone_weights: str = "auto"
+    # 3 + 3 cm (john: 769 vertices in part, 71 in full; max 1238 and 129). On the CMU walk the
+    # groin and the perineum, 3.5-8 cm from the adductors they were anchored to, sheared
+    # between the thighs: john's sharp folds 0.57 -> 0.55 %, self-intersecting pairs 596 ->
+    # 569, max's squat 1.00 -> 0.92 % and 522 -> 500. From 2 cm the fade reaches muscle-driven
+    # skin: a thigh muscle point 7.6 mm out of john's walk and mary's folds up again.
+    far_skin: float = 0.03
+    far_skin_blend: float = 0.03
 
     def validate(self) -> AnchorParams:
         """Raise InputError naming the first bad field; return self."""
@@ -145,12 +170,15 @@ class AnchorParams:
             "max_centre_offset",
             "newton_tol",
             "max_dist",
+            "far_skin_blend",
         ):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise InputError(
                     f"anchor parameter {name}: expected a positive number, got {value}"
                 )
+        if not (self.far_skin >= 0):
+            raise InputError(f"anchor parameter far_skin: expected >= 0 m, got {self.far_skin}")
         if not (np.isfinite(self.min_semi_axis) and self.min_semi_axis >= 0):
             raise InputError(
                 f"anchor parameter min_semi_axis: expected >= 0 m, got {self.min_semi_axis}"
@@ -181,9 +209,10 @@ class Anchors:
         indices: (V, K) int32 segment index (bone) or muscle part m * (S + 1) + p (muscle).
         coords: (V, K, 3) float64 rest position in metres (bone) or (u, v, w) (muscle).
         weights: (V, K) float64, rows sum to 1, sorted by distance (by weight for the
-            vertices that took the skin's weights, `AnchorParams.bone_weights`).
+            vertices that took the skin's weights, `AnchorParams.bone_weights`, or gave way to
+            them, `AnchorParams.far_skin`).
         distances: (V, K) float64 vertex-to-component-surface distance at rest, m (0 unused,
-            and 0 for the vertices that took the skin's weights).
+            and 0 for the vertices that took or gave way to the skin's weights).
         spring_edges: (E, 2) int32 skin edges (i < j), each once.
         spring_rest_lengths: (E,) float64 rest lengths, m.
         adjacency_offsets: (V + 1,) int32 CSR offsets: vertex v's springs are
@@ -784,6 +813,56 @@ def _use_skin_weights(model, p: AnchorParams, verts: np.ndarray, out) -> np.ndar
     return skin_weighted
 
 
+def far_skin_share(distances: np.ndarray, p: AnchorParams) -> np.ndarray:
+    """(V,) in [0, 1]: how much of a vertex's anchoring gives way to its skinning, from the
+    distance (V,) m to its nearest component: 0 up to `far_skin`, smoothstep to 1 at
+    `far_skin` + `far_skin_blend`."""
+    return _smoothstep((np.asarray(distances, dtype=np.float64) - p.far_skin) / p.far_skin_blend)
+
+
+def _fade_far_skin(model, p: AnchorParams, verts, candidates, fallback_segment, out) -> np.ndarray:
+    """Where a vertex of `candidates` (V,) bool painted mostly to a `FAR_SKIN_SEGMENTS` segment
+    lies farther than `p.far_skin` from every component (`far_skin_share`), blend its anchors
+    with its skinning: the skin's k largest LBS weights where `_use_skin_weights` would take
+    them, else rigid on the nearest bone's segment `fallback_segment` (V,). Written into
+    out = (kinds, indices, coords, weights, distances) (V, k) in place: a blended vertex's
+    slots are its k largest merged anchors by weight, renormalised (bone anchors at the
+    vertex's rest position, distance 0). Returns (V,) bool: the blended vertices."""
+    kinds, indices, coords, weights, distances = out
+    k = p.k_nearest
+    names = list(model.skeleton.names)
+    segments = [names.index(n) for n in FAR_SKIN_SEGMENTS if n in names]
+    lbs_i, lbs_w = np.asarray(model.lbs_indices), np.asarray(model.lbs_weights)
+    dominant = lbs_i[np.arange(len(lbs_i)), np.argmax(lbs_w, axis=1)]
+    candidates = candidates & np.isin(dominant, segments)
+    share = np.where(candidates, far_skin_share(distances[:, 0], p), 0.0)
+    rows = np.flatnonzero(share > 0.0)
+    painted = getattr(model, "metadata", {}).get("lbs_weights") == "painted"
+    if p.bone_weights == "skin" or (p.bone_weights == "auto" and painted):
+        s_idx, s_w = top_skin_weights(model.lbs_indices, model.lbs_weights, k)
+    else:
+        s_idx, s_w = np.zeros((len(verts), k), np.int32), np.zeros((len(verts), k))
+        s_idx[:, 0], s_w[:, 0] = fallback_segment, 1.0
+    for v in rows:
+        merged: dict[tuple[int, int], list] = {}
+        for slot in range(k):
+            if weights[v, slot] > 0.0:
+                key = (int(kinds[v, slot]), int(indices[v, slot]))
+                entry = merged.setdefault(key, [0.0, coords[v, slot].copy()])
+                entry[0] += (1.0 - share[v]) * weights[v, slot]
+            if s_w[v, slot] > 0.0:
+                entry = merged.setdefault((KIND_BONE, int(s_idx[v, slot])), [0.0, verts[v]])
+                entry[0] += share[v] * s_w[v, slot]
+        top = sorted(merged.items(), key=lambda item: (-item[1][0], item[0]))[:k]
+        total = sum(entry[0] for _, entry in top)
+        kinds[v], indices[v], weights[v], distances[v] = KIND_BONE, 0, 0.0, 0.0
+        coords[v] = verts[v]
+        for slot, ((kind, index), (w, c)) in enumerate(top):
+            kinds[v, slot], indices[v, slot], weights[v, slot] = kind, index, w / total
+            coords[v, slot] = c
+    return share > 0.0
+
+
 def compute_anchors(model, params: AnchorParams | None = None, device: str = "cpu") -> Anchors:
     """Anchor every skin vertex of a `FittedModel` (module doc) and build its springs.
 
@@ -838,7 +917,9 @@ def compute_anchors(model, params: AnchorParams | None = None, device: str = "cp
     )
     weights = weights / weights.sum(axis=1, keepdims=True)
     distances = np.where(comp >= 0, dist, 0.0)
-    skin_weighted = _use_skin_weights(model, p, verts, (kinds, indices, coords, weights, distances))
+    out = (kinds, indices, coords, weights, distances)
+    skin_weighted = _use_skin_weights(model, p, verts, out)
+    far = _fade_far_skin(model, p, verts, ~skin_weighted, fallback_segment, out)
 
     edges, rest, offsets, nbrs, nbr_rest = skin_springs(verts, faces)
     t_end = time.perf_counter()
@@ -855,6 +936,7 @@ def compute_anchors(model, params: AnchorParams | None = None, device: str = "cp
         "fallbacks": int(primary.sum()),
         "dropped_secondary": int((~ok & (si > 0)).sum()),
         "skin_weighted_vertices": int(skin_weighted.sum()),
+        "far_skin_vertices": int(far.sum()),
         "mean_distance_m": float(dist[:, 0].mean()),
         "seconds": {
             "bone_query": round(t_query - t_start + seconds["bone_query"], 4),

@@ -33,13 +33,16 @@ def model(john_model):
 @pytest.fixture(scope="module")
 def anchors(model):
     """The distance blend everywhere (the defaults give bone-only vertices the skin's weights
-    on a built-in body: `test_bone_only_vertices_take_the_painted_skin_weights`)."""
-    return compute_anchors(model, AnchorParams(bone_weights="distance"))
+    on a built-in body, `test_bone_only_vertices_take_the_painted_skin_weights`, and the far
+    skin of the pelvis and the thighs its skinning, `test_far_skin_gives_way_to_its_skinning`)."""
+    return compute_anchors(model, AnchorParams(bone_weights="distance", far_skin=np.inf))
 
 
 @pytest.fixture(scope="module")
 def anchors1(model):
-    return compute_anchors(model, AnchorParams(k_nearest=1, bone_weights="distance"))
+    return compute_anchors(
+        model, AnchorParams(k_nearest=1, bone_weights="distance", far_skin=np.inf)
+    )
 
 
 def _rectangles(model, anchors):
@@ -233,6 +236,8 @@ def test_anchors_round_trip_as_plain_arrays(anchors, tmp_path):
         ({"newton_iters": 0}, "newton_iters"),
         ({"min_semi_axis": -1.0}, "min_semi_axis"),
         ({"bone_weights": "painted"}, "bone_weights"),
+        ({"far_skin": -0.01}, "far_skin"),
+        ({"far_skin_blend": 0.0}, "far_skin_blend"),
     ],
 )
 def test_bad_anchor_params_name_the_field(change, field):
@@ -264,7 +269,9 @@ def test_bone_only_vertices_take_the_painted_skin_weights(model, anchors):
     assert np.array_equal(auto.weights[painted], w[painted])
     assert np.array_equal(auto.indices[painted], idx[painted])
     assert (auto.kinds[bone_only] == KIND_BONE).all()
-    assert np.array_equal(auto.weights[~bone_only], anchors.weights[~bone_only])
+    kept = ~bone_only & (auto.distances[:, 0] > 0.0)  # the far skin gives way (own test)
+    assert kept.sum() > 0.8 * (~bone_only).sum()
+    assert np.array_equal(auto.weights[kept], anchors.weights[kept])
     used = w[bone_only] > 0
     assert (w[bone_only][used] >= MIN_SKIN_WEIGHT).all()
     rects = _rectangles(model, auto)
@@ -273,10 +280,52 @@ def test_bone_only_vertices_take_the_painted_skin_weights(model, anchors):
     user_like = dataclasses.replace(
         model, metadata=model.metadata | {"lbs_weights": "nearest_bone"}
     )
-    fallback = compute_anchors(user_like)
+    fallback = compute_anchors(user_like, AnchorParams(far_skin=np.inf))
     assert fallback.stats["skin_weighted_vertices"] == 0
     assert np.array_equal(fallback.weights, anchors.weights)
     assert np.array_equal(fallback.indices, anchors.indices)
+
+
+def test_far_skin_gives_way_to_its_skinning(model, anchors):
+    """Skin of the pelvis and the thighs farther than far_skin from every muscle and bone (the
+    groin and the perineum) takes its painted weights, in full beyond far_skin + far_skin_blend
+    and in part between; nearer skin, and far skin elsewhere (the armpit), keeps its anchors;
+    every vertex still sits at its rest position at rest."""
+    from fitting.anchoring import FAR_SKIN_SEGMENTS, far_skin_share, top_skin_weights
+
+    p = AnchorParams()
+    auto, plain = compute_anchors(model), compute_anchors(model, AnchorParams(far_skin=np.inf))
+    names = list(model.skeleton.names)
+    lbs_i, lbs_w = np.asarray(model.lbs_indices), np.asarray(model.lbs_weights)
+    dominant = np.array(names)[lbs_i[np.arange(len(lbs_i)), np.argmax(lbs_w, axis=1)]]
+    pelvic = np.isin(dominant, FAR_SKIN_SEGMENTS)
+    has_muscle = np.any((plain.kinds == KIND_MUSCLE) & (plain.weights > 0), axis=1)
+    share = far_skin_share(plain.distances[:, 0], p)
+    full = pelvic & has_muscle & (share == 1.0)
+    part = pelvic & has_muscle & (share > 0.0) & (share < 1.0)
+    assert full.sum() >= 20 and part.sum() >= 100, (full.sum(), part.sum())
+    assert auto.stats["far_skin_vertices"] == (pelvic & has_muscle & (share > 0.0)).sum()
+    idx, w = top_skin_weights(model.lbs_indices, model.lbs_weights, p.k_nearest)
+    assert (auto.kinds[full] == KIND_BONE).all()
+    assert np.array_equal(auto.indices[full], idx[full])
+    assert np.allclose(auto.weights[full], w[full], atol=1e-12)
+    # in part: some muscle weight is left, less than before
+    left = np.where(auto.kinds[part] == KIND_MUSCLE, auto.weights[part], 0.0).sum(axis=1)
+    before = np.where(plain.kinds[part] == KIND_MUSCLE, plain.weights[part], 0.0).sum(axis=1)
+    assert (left < before + 1e-12).all() and (left > 0).any()
+    # the perineum: between the thighs, below the pelvis, 3.5+ cm from the adductors
+    rest = model.skin_vertices
+    perineum = (full | part) & (np.abs(rest[:, 0]) < 0.02) & (np.abs(rest[:, 1]) < 0.03)
+    assert perineum.any()
+    unchanged = ~(pelvic & (share > 0.0))
+    assert np.array_equal(
+        auto.weights[unchanged & has_muscle], plain.weights[unchanged & has_muscle]
+    )
+    far_elsewhere = ~pelvic & has_muscle & (share > 0.0)
+    assert far_elsewhere.sum() >= 50  # the armpits: far too, and left as they are
+    assert np.allclose(auto.weights.sum(axis=1), 1.0, atol=1e-12)
+    rects = _rectangles(model, auto)
+    assert np.abs(evaluate_anchors(auto, *rects) - rest).max() <= 1e-6
 
 
 def test_painted_weights_give_way_where_they_reach_past_the_nearest_bone(model, anchors):

@@ -121,6 +121,7 @@ def _add_fit(sub) -> None:
         "belly_profile (sine|uniform), fit_bones_inside (true), bone_margin (0.002 m), "
         "cross_scale_override (SEGMENT:FACTOR,...); skin anchoring: anchoring.k_nearest (3), "
         "anchoring.blend_width (0.02 m), anchoring.bone_weights (auto|skin|distance), "
+        "anchoring.far_skin (0.03 m; inf: off), "
         "anchoring.* (fitting/anchoring.py AnchorParams)",
     )
     p.add_argument("--no-mjcf", action="store_true", help="do not write the MuJoCo model")
