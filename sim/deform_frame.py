@@ -310,14 +310,31 @@ def launch_muscle_surface(model, data, skin, press: bool, record: bool = False) 
     return [normals, surface, tracked]
 
 
-def launch_smoothing(model, data, steps: int, limit: float) -> list:
-    """Recorded launches of the offset smoothing (`SimParams.offset_smoothing`): offsets of
-    the anchored skin from its linear blend skinning, at most `limit` (m,
-    `SimParams.offset_limit`) long, `steps` Jacobi smoothing steps, and
-    the targets skinned + smoothed offsets, all over the vertices it can change."""
+def _smoothing_step(model, data, vertices, source: int, rate: float):
+    """A recorded `smooth_offsets` step over `vertices` from offsets buffer `source`."""
     import warp as wp
 
-    from sim.deform_kernels import compose_targets, skinning_offsets, smooth_offsets
+    from sim.deform_kernels import smooth_offsets
+
+    return wp.launch(
+        smooth_offsets,
+        dim=len(vertices),
+        inputs=[vertices, data.offsets[source], model.adjacency_offsets, model.adjacency, rate],
+        outputs=[data.offsets[1 - source]],
+        device=model.device,
+        record_cmd=True,
+    )
+
+
+def launch_smoothing(model, data, steps: int, limit: float, leg_steps: int = 0) -> list:
+    """Recorded launches of the offset smoothing (`SimParams.offset_smoothing`): offsets of
+    the anchored skin from its linear blend skinning, at most `limit` (m,
+    `SimParams.offset_limit`) long, `steps` Jacobi smoothing steps over the vertices it can
+    change, `leg_steps` more over the legs' muscle-anchored skin (`model.leg_smooth_set`,
+    `SimParams.leg_offset_smoothing`), and the targets skinned + smoothed offsets."""
+    import warp as wp
+
+    from sim.deform_kernels import compose_targets, skinning_offsets
 
     dev, n = model.device, len(model.smooth_set)
     launches = [
@@ -342,21 +359,16 @@ def launch_smoothing(model, data, steps: int, limit: float) -> list:
     ]
     for k in range(steps):
         launches.append(
-            wp.launch(
-                smooth_offsets,
-                dim=n,
-                inputs=[
-                    model.smooth_set,
-                    data.offsets[k % 2],
-                    model.adjacency_offsets,
-                    model.adjacency,
-                    OFFSET_SMOOTHING_RATE,
-                ],
-                outputs=[data.offsets[(k + 1) % 2]],
-                device=dev,
-                record_cmd=True,
-            )
+            _smoothing_step(model, data, model.smooth_set, k % 2, OFFSET_SMOOTHING_RATE)
         )
+    if leg_steps > 0 and len(model.leg_smooth_set) > 0:
+        # The leg steps read the other vertices' offsets from either buffer: copy them over.
+        launches.append(_smoothing_step(model, data, model.smooth_set, steps % 2, 0.0))
+        for k in range(steps + 1, steps + 1 + leg_steps):
+            launches.append(
+                _smoothing_step(model, data, model.leg_smooth_set, k % 2, OFFSET_SMOOTHING_RATE)
+            )
+        steps += 1 + leg_steps
     launches.append(
         wp.launch(
             compose_targets,
@@ -544,7 +556,9 @@ def record_frame(model, data, params) -> tuple[list, object]:
     # smoothing spreads the push around).
     smooth = launch_bone_clearance(model, data, data.target, record=True)
     if p.offset_smoothing > 0:
-        smooth += launch_smoothing(model, data, p.offset_smoothing, p.offset_limit)
+        smooth += launch_smoothing(
+            model, data, p.offset_smoothing, p.offset_limit, p.leg_offset_smoothing
+        )
     target = data.target if smooth else data.anchored
     relax, current = _record_relax(model, data, p, target)
     volume, current = _record_volume(model, data, p, current, target)

@@ -30,6 +30,9 @@ VOLUME_JOINTS = tuple(
     for side in ("Left", "Right")
     for seg in ("Arm", "ForeArm", "Hand", "UpLeg", "Leg", "Foot")
 )
+#: The segments whose muscle-anchored skin (largest LBS weight on one of these, anchored to a
+#: muscle part) takes `SimParams.leg_offset_smoothing` further smoothing steps.
+LEG_SMOOTHING_SEGMENTS = ("LeftUpLeg", "RightUpLeg", "LeftLeg", "RightLeg")
 #: Skin tangent planes each muscle surface point is kept under (`press_planes`).
 PRESS_PLANES = 4
 #: Bone tangent planes each skin vertex is kept outside of (`bone_planes`), the distance (m)
@@ -371,7 +374,8 @@ class DeformModel:
             frames, box_scales (M S,) vec2, belly (M S,), rest_volumes (M,).
         Anchors: anchors (the `Anchors`), anchor_kinds, anchor_indices, anchor_coords,
             anchor_weights (V k,), adjacency_offsets (V + 1,), adjacency, adjacency_rest_lengths.
-        Relaxation: active_sets (one int32 array per iteration), smooth_set, skips_rigid,
+        Relaxation: active_sets (one int32 array per iteration), smooth_set, leg_smooth_set
+            (`leg_smoothing_set`), skips_rigid,
             relax_updates (vertex updates per frame); lbs_indices, lbs_weights (V w,), lbs_count
             (w), rest_skin (V,).
         Volume restoration: faces (3 F,), region, vert_region (CSR triples), vert_faces (CSR
@@ -523,6 +527,20 @@ def _build_segments(model, fitted) -> None:
     model.seg_inv_len = _array(model, (1.0 / safe).astype(f32), float)
 
 
+def leg_smoothing_set(fitted, anchors, smooth_set: np.ndarray) -> np.ndarray:
+    """(N,) int32: the vertices of `smooth_set` whose largest LBS weight is on a
+    `LEG_SMOOTHING_SEGMENTS` segment and that is anchored to a muscle part."""
+    from fitting.anchoring import KIND_MUSCLE
+
+    names = list(fitted.skeleton.names)
+    segments = [names.index(n) for n in LEG_SMOOTHING_SEGMENTS if n in names]
+    lbs_i, lbs_w = np.asarray(fitted.lbs_indices), np.asarray(fitted.lbs_weights)
+    dominant = lbs_i[np.arange(len(lbs_i)), np.argmax(lbs_w, axis=1)]
+    on_muscle = np.any((anchors.kinds == KIND_MUSCLE) & (anchors.weights > 0.0), axis=1)
+    keep = on_muscle & np.isin(dominant, segments)
+    return smooth_set[keep[smooth_set]].astype(np.int32)
+
+
 def _build_anchoring(model, fitted, params, skip_rigid: bool) -> None:
     """The anchors, the skin springs, the skinning and the vertex sets of the relaxation and the
     offset smoothing (`sim.relax_active`)."""
@@ -563,6 +581,7 @@ def _build_anchoring(model, fitted, params, skip_rigid: bool) -> None:
         model.active_sets = [_array(model, sets[0], wp.int32)] * iterations if sets else []
         smooth_set = np.arange(model.n_vertices, dtype=np.int32)
     model.smooth_set = _array(model, smooth_set, wp.int32)
+    model.leg_smooth_set = _array(model, leg_smoothing_set(fitted, a, smooth_set), wp.int32)
     lbs_indices = np.asarray(fitted.lbs_indices)
     model.lbs_indices = _array(model, lbs_indices.ravel().astype(np.int32), wp.int32)
     model.lbs_weights = _array(model, np.asarray(fitted.lbs_weights).ravel().astype(f32), float)

@@ -23,7 +23,8 @@ Input of a frame: every segment's rigid motion from its rest pose, p_world = R_j
 4. smoothing: the skin is held off the kneecaps by its rest clearance (`bone_clearance`), and
    the anchored skin's offsets from the skin's own linear blend skinning are smoothed
    (`offset_smoothing`): the muscle bulges stay, the crinkles between vertices that follow
-   different muscle parts go;
+   different muscle parts go; the skin over the thigh and the shank muscles is smoothed
+   further (`leg_offset_smoothing`);
 5. `iterations` Jacobi relaxations of the edge and anchor springs (plus inertia if asked), each
    over the vertices it can move (`sim.relax_active`); the edge springs pull but never push,
    since a spring that pushes buckles the skin on the inside of a bend;
@@ -77,7 +78,8 @@ class SimParams:
     smoothed vertex set), bone_clearance (the bone planes and their clearances) and
     muscle_clearance (the press planes' clearances). The others are step parameters:
     edge_stiffness, anchor_stiffness, bulge_gain, damping, inertia, twist_share,
-    bone_twist_share, volume_restore, min_area_scale, offset_limit and press_muscles. The
+    bone_twist_share, volume_restore, min_area_scale, offset_limit, leg_offset_smoothing and
+    press_muscles. The
     frame's launches are recorded with their values baked in, so setting `Deformer.params`
     records the frame again for the next step. Inertia and bone_twist_share also decide, with
     `skip_rigid`, which vertices the relaxation may skip: switching either between 0 and a
@@ -111,6 +113,11 @@ class SimParams:
             offsets from the skin's own linear blend skinning before the relaxation: the
             anatomy's bulges and joint shapes are smooth, the crinkles where neighbouring
             vertices follow different muscle parts are not (0: the anchored skin as it is).
+        leg_offset_smoothing: further Jacobi steps (>= 0) of that smoothing, after the
+            offset_smoothing steps and over the skin of the thighs and the shanks that is
+            anchored to a muscle (`sim.deform_model.LEG_SMOOTHING_SEGMENTS`): their big
+            muscles' parts pull neighbouring vertices apart into folds in a deep bend (0: none;
+            nothing without offset_smoothing).
         offset_limit: longest offset (m, > 0) of the anchored skin from its linear blend
             skinning that the smoothing takes (a longer one is shortened to it): a muscle part
             whose action line cuts across a deep bend no longer drags the skin through the limb.
@@ -144,6 +151,11 @@ class SimParams:
     volume_radius: float = 0.13
     min_area_scale: float = 0.1
     offset_smoothing: int = 8
+    # 16: max's squat 0.94 -> 0.79 % of sharp folds, its sit 0.63 -> 0.44 (LBS 0.54, 0.44),
+    # john's walk 0.55 -> 0.53 %, the joint figures as they were. The pelvis's skin too, or 32
+    # steps over the shoulders, did more for max's squat (0.74 %) but raised mary's walk
+    # (0.64 -> 0.69 %) and let max's shoulder blade 5 mm out at 170 degrees of flexion.
+    leg_offset_smoothing: int = 16
     # 10 cm: john's squat tore the thigh open over the femur (8.3 mm of bone out) where the
     # skin followed the rectus femoris and the tensor fasciae latae 6-15 cm away from its
     # skinning (1.4 mm with the limit). Shorter limits cut offsets the anatomy needs: at 3 cm
@@ -197,6 +209,13 @@ class SimParams:
             raise InputError(
                 "sim parameter offset_smoothing: expected an integer in 0..1000, "
                 f"got {self.offset_smoothing!r}"
+            )
+        if not (
+            isinstance(self.leg_offset_smoothing, int) and 0 <= self.leg_offset_smoothing <= 1000
+        ):
+            raise InputError(
+                "sim parameter leg_offset_smoothing: expected an integer in 0..1000, "
+                f"got {self.leg_offset_smoothing!r}"
             )
         if not isinstance(self.press_muscles, bool):
             raise InputError(

@@ -40,6 +40,7 @@ def test_fit_builtin_body_writes_model_mjcf_and_report(tmp_path):
     result = _fit(
         *("--body", "john", "-o", tmp_path / "john.fit.npz", "--report", tmp_path / "r.json"),
         *("--set", "anchoring.bone_weights=distance"),
+        *("--set", "anchoring.far_skin=inf"),
     )
     assert result.returncode == 0, result.stderr
     assert (tmp_path / "john.fit.npz").stat().st_size > 1_000_000

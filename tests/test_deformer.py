@@ -180,6 +180,8 @@ def _areas(axes) -> np.ndarray:
         ({"volume_radius": 0.0}, "volume_radius"),
         ({"min_area_scale": 0.0}, "min_area_scale"),
         ({"offset_limit": 0.0}, "offset_limit"),
+        ({"leg_offset_smoothing": -1}, "leg_offset_smoothing"),
+        ({"leg_offset_smoothing": 2.5}, "leg_offset_smoothing"),
     ],
 )
 def test_bad_sim_params_name_the_field(change, field):
@@ -320,6 +322,40 @@ def test_skinning_offsets_are_cut_to_the_offset_limit():
     np.testing.assert_allclose(out[0], [0.03, 0.0, 0.04], atol=1e-6)
     np.testing.assert_allclose(out[1], [0.0, 0.01, 0.0], atol=1e-6)
     np.testing.assert_allclose(skinned.numpy(), rest, atol=1e-7)
+
+
+def test_leg_smoothing_smooths_the_legs_skin_only_and_unfolds_the_squat(model):
+    """In john's squat the further smoothing steps change the relaxation's targets of the legs'
+    muscle-anchored skin and of no other vertex, and the skin has fewer sharp folds than
+    without them (the fold metric of `sim.layer_metrics`, edges turning more than 45 degrees)."""
+    from sim.app.rom import pose_motion, select_poses
+    from sim.deform_model import LEG_SMOOTHING_SEGMENTS
+    from sim.layer_metrics import FoldReference, sharp_folds
+
+    pose = select_poses("squat")[0]
+    runs = {}
+    for steps in (0, SimParams().leg_offset_smoothing):
+        d = Deformer(model, SimParams(leg_offset_smoothing=steps))
+        for k in range(9):
+            state = d.step(*pose_motion(model.skeleton, pose, k / 8))
+        runs[steps] = (state.skin_points.astype(np.float64), d.data.target.numpy(), d.model)
+    (plain, plain_target, _), (smooth, target, built) = runs[0], runs[max(runs)]
+    leg = built.leg_smooth_set.numpy()
+    assert len(leg) > 300
+    names = np.array(model.skeleton.names)
+    lbs_i, lbs_w = np.asarray(model.lbs_indices), np.asarray(model.lbs_weights)
+    dominant = names[lbs_i[np.arange(len(lbs_i)), np.argmax(lbs_w, axis=1)]]
+    assert np.isin(dominant[leg], LEG_SMOOTHING_SEGMENTS).all()
+    moved = np.flatnonzero(np.linalg.norm(target - plain_target, axis=1) > 1e-6)
+    assert len(moved) > 0.5 * len(leg) and np.isin(moved, leg).all()
+    reference = FoldReference.from_rest(model.skin_vertices, model.skin_faces)
+    legs = np.isin(dominant[reference.edges], LEG_SMOOTHING_SEGMENTS).all(axis=1)
+    folded = {}
+    for name, skin in (("plain", plain), ("smooth", smooth)):
+        share, mask = sharp_folds(skin, model.skin_faces, reference)
+        folded[name] = (share, reference.rest_lengths[mask & legs].sum())
+    assert folded["smooth"][0] < folded["plain"][0], folded
+    assert folded["smooth"][1] < 0.95 * folded["plain"][1], folded
 
 
 # --- skin against linear blend skinning -------------------------------------------------------
