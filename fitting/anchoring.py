@@ -42,11 +42,10 @@ The rest position is the anchor of every segment, as for any bone anchor.
 
 Far skin: a vertex of the pelvis or a thigh (`FAR_SKIN_SEGMENTS`) farther than `far_skin` from
 every muscle and bone (the groin and the perineum, 3.5-8 cm from the adductors on john) is no
-more moved by its
-nearest muscle part than by its neighbours': anchored to it alone, the perineum followed the
-left and the right adductor as the thighs swung apart and folded between them. Over
-`far_skin_blend` such a vertex's anchors give way to its skinning, the weights a bone-only
-vertex takes (`far_skin_share`, `_fade_far_skin`).
+more moved by its nearest muscle part than by its neighbours': anchored to it alone, the
+perineum followed the left and the right adductor as the thighs swung apart and folded between
+them. Over `far_skin_blend` such a vertex's anchors give way to its skinning, the weights a
+bone-only vertex takes (`far_skin_share`, `_fade_far_skin`).
 
 Springs: every skin edge, with its rest length, as an edge list and as a CSR adjacency (both
 directions) for the deterministic Jacobi gather of `sim.deform_kernels.relax_springs`.
@@ -148,11 +147,11 @@ class AnchorParams:
     newton_tol: float = 1e-9
     max_dist: float = 1.0
     bone_weights: str = "auto"
-    # 3 + 3 cm (john: 769 vertices in part, 71 in full; max 1238 and 129). On the CMU walk the
-    # groin and the perineum, 3.5-8 cm from the adductors they were anchored to, sheared
-    # between the thighs: john's sharp folds 0.57 -> 0.55 %, self-intersecting pairs 596 ->
-    # 569, max's squat 1.00 -> 0.92 % and 522 -> 500. From 2 cm the fade reaches muscle-driven
-    # skin: a thigh muscle point 7.6 mm out of john's walk and mary's folds up again.
+    # 3 + 3 cm (john: 282 vertices in part or in full, max 368). On the CMU walk the groin and
+    # the perineum, 3.5-8 cm from the adductors they were anchored to, sheared between the
+    # thighs: john's sharp folds 0.57 -> 0.55 %, self-intersecting pairs 596 -> 589, max's
+    # squat 1.00 -> 0.94 % and 522 -> 476. From 2 cm the fade reaches muscle-driven skin: a
+    # thigh muscle point 7.6 mm out of john's walk and mary's folds up again.
     far_skin: float = 0.03
     far_skin_blend: float = 0.03
 
@@ -813,6 +812,12 @@ def _use_skin_weights(model, p: AnchorParams, verts: np.ndarray, out) -> np.ndar
     return skin_weighted
 
 
+def dominant_segments(lbs_indices: np.ndarray, lbs_weights: np.ndarray) -> np.ndarray:
+    """(V,) int: each vertex's segment of largest LBS weight (lbs_indices, lbs_weights (V, w))."""
+    idx, w = np.asarray(lbs_indices), np.asarray(lbs_weights)
+    return idx[np.arange(len(idx)), np.argmax(w, axis=1)]
+
+
 def far_skin_share(distances: np.ndarray, p: AnchorParams) -> np.ndarray:
     """(V,) in [0, 1]: how much of a vertex's anchoring gives way to its skinning, from the
     distance (V,) m to its nearest component: 0 up to `far_skin`, smoothstep to 1 at
@@ -832,8 +837,7 @@ def _fade_far_skin(model, p: AnchorParams, verts, candidates, fallback_segment, 
     k = p.k_nearest
     names = list(model.skeleton.names)
     segments = [names.index(n) for n in FAR_SKIN_SEGMENTS if n in names]
-    lbs_i, lbs_w = np.asarray(model.lbs_indices), np.asarray(model.lbs_weights)
-    dominant = lbs_i[np.arange(len(lbs_i)), np.argmax(lbs_w, axis=1)]
+    dominant = dominant_segments(model.lbs_indices, model.lbs_weights)
     candidates = candidates & np.isin(dominant, segments)
     share = np.where(candidates, far_skin_share(distances[:, 0], p), 0.0)
     rows = np.flatnonzero(share > 0.0)

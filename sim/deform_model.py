@@ -530,12 +530,11 @@ def _build_segments(model, fitted) -> None:
 def leg_smoothing_set(fitted, anchors, smooth_set: np.ndarray) -> np.ndarray:
     """(N,) int32: the vertices of `smooth_set` whose largest LBS weight is on a
     `LEG_SMOOTHING_SEGMENTS` segment and that is anchored to a muscle part."""
-    from fitting.anchoring import KIND_MUSCLE
+    from fitting.anchoring import KIND_MUSCLE, dominant_segments
 
     names = list(fitted.skeleton.names)
     segments = [names.index(n) for n in LEG_SMOOTHING_SEGMENTS if n in names]
-    lbs_i, lbs_w = np.asarray(fitted.lbs_indices), np.asarray(fitted.lbs_weights)
-    dominant = lbs_i[np.arange(len(lbs_i)), np.argmax(lbs_w, axis=1)]
+    dominant = dominant_segments(fitted.lbs_indices, fitted.lbs_weights)
     on_muscle = np.any((anchors.kinds == KIND_MUSCLE) & (anchors.weights > 0.0), axis=1)
     keep = on_muscle & np.isin(dominant, segments)
     return smooth_set[keep[smooth_set]].astype(np.int32)

@@ -79,11 +79,10 @@ class SimParams:
     muscle_clearance (the press planes' clearances). The others are step parameters:
     edge_stiffness, anchor_stiffness, bulge_gain, damping, inertia, twist_share,
     bone_twist_share, volume_restore, min_area_scale, offset_limit, leg_offset_smoothing and
-    press_muscles. The
-    frame's launches are recorded with their values baked in, so setting `Deformer.params`
-    records the frame again for the next step. Inertia and bone_twist_share also decide, with
-    `skip_rigid`, which vertices the relaxation may skip: switching either between 0 and a
-    positive value there is a build change too.
+    press_muscles. The frame's launches are recorded with their values baked in, so setting
+    `Deformer.params` records the frame again for the next step. Inertia and bone_twist_share
+    also decide, with `skip_rigid`, which vertices the relaxation may skip: switching either
+    between 0 and a positive value there is a build change too.
 
     Attributes:
         edge_stiffness: weight of each skin edge spring in the Jacobi update (>= 0).
@@ -152,9 +151,10 @@ class SimParams:
     min_area_scale: float = 0.1
     offset_smoothing: int = 8
     # 16: max's squat 0.94 -> 0.79 % of sharp folds, its sit 0.63 -> 0.44 (LBS 0.54, 0.44),
-    # john's walk 0.55 -> 0.53 %, the joint figures as they were. The pelvis's skin too, or 32
-    # steps over the shoulders, did more for max's squat (0.74 %) but raised mary's walk
-    # (0.64 -> 0.69 %) and let max's shoulder blade 5 mm out at 170 degrees of flexion.
+    # john's walk 0.55 -> 0.53 %, the joint figures as they were (32 measured the same). The
+    # pelvis's skin too did more for max's squat (0.74 %) but raised mary's walk's folds
+    # (0.64 -> 0.69 %); the upper arms too let john's arm bone 2.9 mm out with the arms
+    # overhead (2.2), and all muscle-anchored skin max's shoulder blade 5 mm out.
     leg_offset_smoothing: int = 16
     # 10 cm: john's squat tore the thigh open over the femur (8.3 mm of bone out) where the
     # skin followed the rectus femoris and the tensor fasciae latae 6-15 cm away from its
