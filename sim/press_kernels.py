@@ -17,13 +17,21 @@ One thread per surface point, gathers only, so the same inputs (and, for `press_
 same frames before them since the last `Deformer.reset`) give the same bits.
 """
 
+import numpy as np
 import warp as wp
+
+from fitting.criteria_kernels import SKIN_RAYS
 
 #: The inside test (`inside_by_rays`): longest ray (m, longer than any body), most crossings
 #: counted along one ray, and the step past each crossing (m).
 RAY_LENGTH = wp.constant(10.0)
 RAY_HITS = wp.constant(16)
 RAY_STEP = wp.constant(1.0e-5)
+#: Its three directions: those of the fit's inside test, normalised.
+_UNIT_RAYS = SKIN_RAYS / np.linalg.norm(SKIN_RAYS, axis=1, keepdims=True)
+RAY_A = wp.constant(wp.vec3(*_UNIT_RAYS[0]))
+RAY_B = wp.constant(wp.vec3(*_UNIT_RAYS[1]))
+RAY_C = wp.constant(wp.vec3(*_UNIT_RAYS[2]))
 
 
 @wp.kernel
@@ -161,17 +169,17 @@ def crossings_along(skin_mesh: wp.uint64, b: wp.vec3, direction: wp.vec3):
 
 @wp.func
 def inside_by_rays(skin_mesh: wp.uint64, b: wp.vec3):
-    """Whether b lies inside the skin: along most of three rays in generic directions (those
-    of `fitting.criteria_kernels.SKIN_RAYS`) the skin winds round b (`crossings_along` > 0),
+    """Whether b lies inside the skin: along most of three rays in generic directions (`RAY_A`,
+    `RAY_B`, `RAY_C`) the skin winds round b (`crossings_along` > 0),
     so a point inside two overlapping sheets of skin (a thigh pressed into the belly) is
     inside, as the generalised winding number of `sim.layer_metrics` has it."""
     votes = int(0)
-    if crossings_along(skin_mesh, b, wp.normalize(wp.vec3(1.0, 1.0, 1.0))) > 0:
+    if crossings_along(skin_mesh, b, RAY_A) > 0:
         votes += 1
-    if crossings_along(skin_mesh, b, wp.normalize(wp.vec3(-0.3, 0.81, -0.5))) > 0:
+    if crossings_along(skin_mesh, b, RAY_B) > 0:
         votes += 1
     if votes == 1:
-        if crossings_along(skin_mesh, b, wp.normalize(wp.vec3(0.7, -0.2, -0.68))) > 0:
+        if crossings_along(skin_mesh, b, RAY_C) > 0:
             votes += 1
     return votes >= 2
 
