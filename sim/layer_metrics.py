@@ -12,10 +12,12 @@ measure each of those, per frame, with the worst frame and the worst place:
 - **Muscles outside** (`muscle_containment`): share of muscle surface points deeper outside
   than `MUSCLE_OUTSIDE_THRESHOLD` (2 mm), and the deepest (m), per frame and per muscle group.
 - **Bones outside beyond rest** (`bone_containment`): per bone, the largest amount by which
-  one of its vertices is further outside the skin in the frame than that same vertex was at
-  rest (m, 0 when none is), so the parts of the generic model that already stick out at rest
-  (a jaw, a fingertip) are not counted, and do not hide what the motion pushes out elsewhere
-  on the same bone (a kneecap, a hip's trochanter).
+  one of its surface points is further outside the skin in the frame than that same point was
+  at rest (m, 0 when none is), so the parts of the generic model that already stick out at
+  rest (a jaw, a fingertip) are not counted, and do not hide what the motion pushes out
+  elsewhere on the same bone (a kneecap, a hip's trochanter). The surface points are the
+  vertices and, on faces longer than `BONE_TEST_SPACING`, a grid on the face: the coarse
+  sacrum's vertices all stayed inside while the middle of a face showed in the gluteal cleft.
 - **Self-intersection** (`self_intersections`): the number of pairs of skin triangles that
   share no vertex and intersect (one's edge crosses the other).
 - **Sharp folds** (`sharp_folds`): the total rest length of interior skin edges whose
@@ -35,12 +37,14 @@ import numpy as np
 
 #: Muscle surface points deeper outside the skin than this (m) count as outside.
 MUSCLE_OUTSIDE_THRESHOLD = 0.002
-#: Bone vertices further than this (m) inside the rest skin are not tested (they cannot reach
-#: the surface without the skin collapsing by as much). 5 cm, not 1.5: the head of the arm
+#: Bone surface points further than this (m) inside the rest skin are not tested (they cannot
+#: reach the surface without the skin collapsing by as much). 5 cm, not 1.5: the head of the arm
 #: bone, 2-4 cm inside the armpit at rest, comes 15 mm out of it at 170 degrees of abduction.
 BONE_TEST_DEPTH = 0.05
-#: Bone vertices tested per bone, about (evenly strided; a vertex every few mm).
-BONE_TEST_POINTS = 400
+#: The bones' surface is tested at one point per cell of this size (m) of each bone: vertices,
+#: and on faces longer than this the points of `fitting.surface_samples.triangle_samples` (the
+#: sacrum's faces are 1-3 cm across; between its vertices it came 2 mm out of max's skin).
+BONE_TEST_SPACING = 0.003
 #: An interior edge whose dihedral angle changes by more than this from rest is a sharp fold.
 FOLD_ANGLE_DEG = 45.0
 
@@ -232,8 +236,9 @@ class LayerMeter:
     Args:
         rest_skin: (V, 3) rest skin; faces (T, 3) outward.
         muscle_group: (Pm,) group index of every muscle surface point; group_names their names.
-        bone_points: (N, 3) rest bone vertices; bone_of_point (N,) their bone; bone_names.
-        point_segment: (N,) the segment that moves each bone vertex.
+        bone_points: (N, 3) rest bone surface points (vertices, points on the faces); bone_of_point
+            (N,) their bone; bone_names.
+        point_segment: (N,) the segment that moves each bone point.
         region_of_vertex: (V,) a name index per skin vertex for the worst fold's place, with
             region_names (e.g. its dominant segment), or None.
 
@@ -258,16 +263,20 @@ class LayerMeter:
         rest = np.asarray(self.rest_skin, dtype=np.float64)
         query = SkinQuery(rest, self.faces, self.device)
         bones = np.asarray(self.bone_points, dtype=np.float64)
-        # Only bone vertices near the rest surface (or outside it) are tested each frame.
-        depth_out = query.outside_depths(bones)
-        near = self._near_surface(query, bones, depth_out)
-        counts = np.bincount(self.bone_of_point, minlength=len(self.bone_names))
-        stride = np.maximum(counts // BONE_TEST_POINTS, 1)[self.bone_of_point]
-        first = np.concatenate([[0], np.cumsum(counts)[:-1]])[self.bone_of_point]
-        rank = np.arange(len(bones)) - first
-        self._bone_rows = np.flatnonzero(near & (rank % stride == 0))
+        # Only bone points near the rest surface (or outside it) are tested each frame, one per
+        # cell of each bone.
+        cells = np.floor((bones - bones.min(axis=0)) / BONE_TEST_SPACING).astype(np.int64)
+        key = np.ravel_multi_index(
+            (np.asarray(self.bone_of_point, dtype=np.int64), *cells.T),
+            (len(self.bone_names), *(cells.max(axis=0) + 1)),
+        )
+        first = np.sort(np.unique(key, return_index=True)[1])
+        depth_out = query.outside_depths(bones[first])
+        near = self._near_surface(query, bones[first], depth_out)
+        self._bone_rows = first[near]
+        depth_out = depth_out[near]
         n_bones = len(self.bone_names)
-        self._rest_bone_out = depth_out[self._bone_rows]
+        self._rest_bone_out = depth_out
         self._rest_intersections = query.self_intersections()
         self._folds = FoldReference.from_rest(rest, self.faces)
         self._group_count = np.bincount(self.muscle_group, minlength=len(self.group_names))
@@ -392,7 +401,9 @@ class LayerMeter:
 
 def layer_meter_for(model, device: str = "cpu", n_around: int = 12) -> LayerMeter:
     """A `LayerMeter` for a `FittedModel`: its muscle groups (surface points in the stage
-    layout, `n_around` per ring), bone meshes and segments, fold places by dominant segment."""
+    layout, `n_around` per ring), bone surfaces (vertices and points on the faces) and
+    segments, fold places by dominant segment."""
+    from fitting.surface_samples import points_on_faces, triangle_samples
     from sim.metrics import dominant_vertex_segments
 
     s = np.asarray(model.slice_centres).shape[1]
@@ -402,14 +413,21 @@ def layer_meter_for(model, device: str = "cpu", n_around: int = 12) -> LayerMete
     group_of_muscle = np.array([index[g] for g in model.muscle_groups], dtype=np.int64)
     bone_offsets = np.asarray(model.bone_vertex_offsets, dtype=np.int64)
     counts = np.diff(bone_offsets)
-    bone_of_point = np.repeat(np.arange(len(counts)), counts)
+    bone_vertices = np.asarray(model.bone_vertices, dtype=np.float64)
+    bone_faces = np.asarray(model.bone_faces, dtype=np.int64)
+    face, weights = triangle_samples(bone_vertices, bone_faces, BONE_TEST_SPACING)
+    bone_of_face = np.searchsorted(bone_offsets, bone_faces[face, 0], side="right") - 1
+    bone_of_point = np.concatenate([np.repeat(np.arange(len(counts)), counts), bone_of_face])
+    bone_points = np.concatenate(
+        [bone_vertices, points_on_faces(bone_vertices, bone_faces, face, weights)]
+    )
     segments = np.asarray(model.bone_segments, dtype=np.int64)
     return LayerMeter(
         rest_skin=np.asarray(model.skin_vertices, dtype=np.float64),
         faces=np.asarray(model.skin_faces),
         muscle_group=np.repeat(group_of_muscle, per),
         group_names=names,
-        bone_points=np.asarray(model.bone_vertices, dtype=np.float64),
+        bone_points=bone_points,
         bone_of_point=bone_of_point,
         bone_names=tuple(model.bone_names),
         point_segment=segments[bone_of_point],

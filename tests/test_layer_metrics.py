@@ -174,3 +174,21 @@ def test_bone_excess_is_per_vertex_so_one_side_out_at_rest_hides_nothing():
     meter.add(skin.vertices, np.zeros((1, 3)), np.eye(3)[None], np.array([[-0.052, 0, 0]]), 1)
     assert meter.frames[-1]["bone_outside_excess_max"] == pytest.approx(0.004, abs=5e-4)
     assert meter.result()["bone_outside_worst"] == "ball"
+
+
+def test_the_bones_are_tested_between_their_vertices_too(john_model):
+    """The sacrum is coarse (faces 1-3 cm across): the meter tests points on its faces, at
+    most `BONE_TEST_SPACING` from one another, not only its 192 vertices."""
+    from sim.layer_metrics import BONE_TEST_SPACING, layer_meter_for
+
+    meter = layer_meter_for(john_model)
+    sacrum = john_model.bone_names.index("sacrum_geom_1")
+    offsets = np.asarray(john_model.bone_vertex_offsets)
+    tested = meter._bone_rows[meter.bone_of_point[meter._bone_rows] == sacrum]
+    vertices = (tested >= offsets[sacrum]) & (tested < offsets[sacrum + 1])
+    assert np.count_nonzero(~vertices) > 4 * np.count_nonzero(vertices) > 0
+    # every tested point of the sacrum's face grid has another within two cells
+    points = meter.bone_points[tested]
+    gaps = np.linalg.norm(points[:, None] - points[None], axis=2)
+    np.fill_diagonal(gaps, np.inf)
+    assert gaps.min(axis=1).max() < 2.0 * np.sqrt(3.0) * BONE_TEST_SPACING

@@ -1,0 +1,32 @@
+"""Points on the faces of a coarse mesh (fitting.surface_samples)."""
+
+import numpy as np
+import pytest
+
+from fitting.surface_samples import points_on_faces, triangle_samples
+
+
+def test_a_long_face_gets_a_barycentric_grid_without_its_corners_and_a_short_one_none():
+    vertices = np.array([[0, 0, 0], [0.01, 0, 0], [0, 0.01, 0], [0.02, 0, 0], [0.021, 0, 0]])
+    faces = np.array([[0, 1, 2], [1, 3, 4]])  # legs 10 mm (hypotenuse 14.1 mm); 10 mm long
+    face, weights = triangle_samples(vertices, faces, 0.003)
+    # the first face: n = ceil(14.1 / 3) = 5 steps, (n + 1)(n + 2) / 2 = 21 grid points less 3
+    assert np.count_nonzero(face == 0) == 18
+    np.testing.assert_allclose(weights.sum(axis=1), 1.0)
+    assert weights.min() >= 0.0 and weights.max() < 1.0
+    points = points_on_faces(vertices, faces, face, weights)
+    on_first = points[face == 0]
+    assert np.all(on_first[:, 2] == 0.0) and np.all(on_first[:, :2].sum(axis=1) <= 0.01 + 1e-12)
+    # neighbouring grid points lie one step (10 mm / 5) apart along the legs
+    along = np.sort(on_first[np.isclose(on_first[:, 1], 0.0), 0])
+    np.testing.assert_allclose(np.diff(along), 0.002, atol=1e-12)
+    # the points follow the face when it moves
+    moved = vertices + (1.0, 2.0, 3.0)
+    np.testing.assert_allclose(points_on_faces(moved, faces, face, weights), points + (1, 2, 3))
+    short = triangle_samples(vertices, faces[:1], 0.02)
+    assert len(short[0]) == 0 and short[1].shape == (0, 3)
+
+
+def test_spacing_must_be_positive():
+    with pytest.raises(ValueError, match="spacing"):
+        triangle_samples(np.zeros((3, 3)), np.array([[0, 1, 2]]), 0.0)
