@@ -79,3 +79,42 @@ def test_fitted_bones_lie_under_the_skin(john_model):
     assert report["max_outside_before_m"] > 0.005 and report["max_outside_after_m"] == 0.0
     assert report["shallow_after"] <= 0.001 * len(depth)
     assert {"hat_skull", "hat_jaw", "r_femur"} <= set(report["bones"])
+
+
+def _grooved_box(depth: float = 0.03, half_width: float = 0.03) -> trimesh.Trimesh:
+    """A 0.2 m box whose top (z = 0.1) has a V-groove along y, `depth` deep at x = 0."""
+    skin = trimesh.creation.box(extents=(0.2, 0.2, 0.2)).subdivide_to_size(0.005)
+    v = skin.vertices.copy()
+    top = np.isclose(v[:, 2], 0.1)
+    v[top, 2] -= depth * np.maximum(0.0, 1.0 - np.abs(v[top, 0]) / half_width)
+    return trimesh.Trimesh(v, skin.faces, process=False)
+
+
+def test_a_coarse_bone_whose_faces_cross_a_groove_is_tucked_between_its_vertices():
+    """A flat box bone with 10 cm faces: every vertex lies under the skin, but the middle of its
+    top spans a groove and stands out of it; the points on its faces are tucked too."""
+    from fitting.surface_samples import points_on_faces, triangle_samples
+
+    skin = _grooved_box()
+    bone = trimesh.creation.box(extents=(0.1, 0.05, 0.01))
+    bone.apply_translation([0.0, 0.0, 0.085])
+    margin = 0.002
+    assert signed_distance(skin.vertices, skin.faces, bone.vertices).max() < -0.005
+    face, weights = triangle_samples(bone.vertices, bone.faces, 0.003)
+    on_faces = points_on_faces(bone.vertices, bone.faces, face, weights)
+    assert signed_distance(skin.vertices, skin.faces, on_faces).max() > 0.01
+    moved, report = tuck_bones(
+        bone.vertices,
+        bone.faces,
+        np.array([0, len(bone.vertices)]),
+        ["plate"],
+        skin.vertices,
+        skin.faces,
+        margin=margin,
+    )
+    assert report["face_points_max_outside_before_m"] > 0.01
+    tucked = points_on_faces(moved, bone.faces, face, weights)
+    after = signed_distance(skin.vertices, skin.faces, tucked)
+    assert after.max() <= -margin + 5e-4, after.max()
+    assert report["face_points_max_outside_after_m"] == 0.0
+    assert signed_distance(skin.vertices, skin.faces, moved).max() <= -margin + 5e-4
