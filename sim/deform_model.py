@@ -730,10 +730,35 @@ def _skin_weight_of(fitted, points: np.ndarray, segments: np.ndarray) -> np.ndar
     return np.where(idx == np.asarray(segments)[:, None], w, 0.0).sum(axis=1)
 
 
+def _bone_surface(fitted, spacing: float):
+    """Every bone's surface as points: its vertices, then on faces longer than `spacing` (m) the
+    points of `fitting.surface_samples.triangle_samples` (the sacrum's faces are 1-3 cm across).
+    Returns points (P, 3) m, unit outward normals (P, 3) (area-weighted vertex normals,
+    interpolated on the faces) and the bone of each point (P,)."""
+    from fitting.surface_samples import points_on_faces, triangle_samples
+
+    vertices = np.asarray(fitted.bone_vertices, dtype=np.float64)
+    faces = np.asarray(fitted.bone_faces, dtype=np.int64)
+    offsets = np.asarray(fitted.bone_vertex_offsets, dtype=np.int64)
+    normals = area_weighted_normals(vertices, faces)
+    face, weights = triangle_samples(vertices, faces, spacing)
+    on_faces = points_on_faces(vertices, faces, face, weights)
+    face_normals = points_on_faces(normals, faces, face, weights)
+    face_normals /= np.maximum(np.linalg.norm(face_normals, axis=1, keepdims=True), 1e-12)
+    bone_of = np.repeat(np.arange(len(offsets) - 1), np.diff(offsets))
+    face_bone = np.searchsorted(offsets, faces[face, 0], side="right") - 1
+    return (
+        np.concatenate([vertices, on_faces]),
+        np.concatenate([normals, face_normals]),
+        np.concatenate([bone_of, face_bone]),
+    )
+
+
 def _build_bone_press(model, fitted, params) -> None:
-    """Rest-time part of the bone press (`sim.press_kernels.bone_press_requests`): the bone
-    vertices near the rest skin (`BONE_PRESS_DEPTH`), one per `BONE_PRESS_SPACING` cell of each
-    bone, their segments and clearances. press_points None: off (`bone_clearance` < 0)."""
+    """Rest-time part of the bone press (`sim.press_kernels.bone_press_requests`): the points of
+    the bones' surfaces (`_bone_surface`) near the rest skin (`BONE_PRESS_DEPTH`), one per
+    `BONE_PRESS_SPACING` cell of each bone, their segments and clearances. press_points None:
+    off (`bone_clearance` < 0)."""
     import warp as wp
 
     from sim.press_kernels import bone_depths
@@ -741,16 +766,14 @@ def _build_bone_press(model, fitted, params) -> None:
     model.press_points = None
     if params.bone_clearance < 0:
         return
-    bones = np.asarray(fitted.bone_vertices, dtype=np.float64)
-    offsets = np.asarray(fitted.bone_vertex_offsets, dtype=np.int64)
-    segments = np.repeat(np.asarray(fitted.bone_segments, np.int32), np.diff(offsets))
-    bone_of = np.repeat(np.arange(len(offsets) - 1), np.diff(offsets))
+    bones, normals, bone_of = _bone_surface(fitted, BONE_PRESS_SPACING)
+    segments = np.asarray(fitted.bone_segments, np.int32)[bone_of]
     deep_bone = np.array(
         [any(key in name for key in BONE_PRESS_DEEP_BONES) for name in fitted.bone_names]
     )
-    cells = np.floor(bones / BONE_PRESS_SPACING).astype(np.int64)
-    _, first = np.unique(np.column_stack([bone_of, cells]), axis=0, return_index=True)
-    first = np.sort(first)
+    cells = np.floor((bones - bones.min(axis=0)) / BONE_PRESS_SPACING).astype(np.int64)
+    key = np.ravel_multi_index((bone_of, *cells.T), (bone_of.max() + 1, *(cells.max(axis=0) + 1)))
+    first = np.sort(np.unique(key, return_index=True)[1])
     rest_skin = np.asarray(fitted.skin_vertices, dtype=np.float32)
     skin_faces = np.asarray(fitted.skin_faces, np.int32)
     rest_normals = area_weighted_normals(rest_skin.astype(np.float64), skin_faces)
@@ -782,7 +805,6 @@ def _build_bone_press(model, fitted, params) -> None:
     rows = first[near]
     if len(rows) == 0:
         return
-    normals = area_weighted_normals(bones, np.asarray(fitted.bone_faces, dtype=np.int64))
     model.press_points = _array(model, bones[rows].astype(np.float32), wp.vec3)
     model.press_point_normals = _array(model, normals[rows].astype(np.float32), wp.vec3)
     model.press_point_segments = _array(model, segments[rows], wp.int32)
