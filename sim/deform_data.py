@@ -88,6 +88,9 @@ class DeformData:
         self.skin_normals = empty(v, wp.vec3)
         self.bone_push = zeros(v, float)
         self.bone_spread = zeros(v, float)
+        n_press = 0 if model.press_points is None else len(model.press_points)
+        self.press_asked = zeros(n_press, wp.int32)
+        self.press_asked_again = zeros(n_press, wp.int32)
         self.anchored = empty(v, wp.vec3)
         self.relax_buffers = [empty(v, wp.vec3) for _ in range(2)]
         self.previous = empty(v, wp.vec3)

@@ -17,6 +17,10 @@ OFFSET_SMOOTHING_RATE = 0.5
 #: two (0.59 %): with two, the skin pushed out round the raised shoulder of mary's 170 degree
 #: abduction let a deltoid point 11 mm out (6 mm with one).
 PUSH_SHARE = 0.5
+#: The share in the second pass (`launch_bone_press(again=True)`): none, the first pass has
+#: spread its pushes (john walk: sharp folds 0.57 % with 0.5, 0.56 % with none; max walk
+#: 0.85 / 0.84 %, self-intersecting pairs 690 / 677; the bones the same).
+PUSH_SHARE_AGAIN = 0.0
 #: Moves per frame of each muscle surface point's nearest skin vertex (`press_tracked`).
 TRACK_STEPS = 8
 #: A muscle surface point whose tracked skin vertex is this much (m) further than at rest asks the
@@ -185,10 +189,14 @@ def skin_mesh_over(model, data, skin) -> None:
         data.skin_mesh = wp.Mesh(points=skin, indices=model.faces)
 
 
-def launch_bone_press(model, data, skin, record: bool = False) -> list:
+def launch_bone_press(model, data, skin, again: bool = False, record: bool = False) -> list:
     """The bone press of skin points `skin`, in place (`sim.press_kernels.bone_press_requests`;
     none without press points): the skin's normals, the pushes the bones ask for, spread one
-    ring (`PUSH_SHARE`), the pushes."""
+    ring (`PUSH_SHARE`), the pushes. `again`: a second pass, over the skin as the first left
+    it (the mesh refitted in between), of the bone points that asked for a push in the first,
+    unspread (`PUSH_SHARE_AGAIN`): where the skin's normals are tilted from the way out (a
+    fold, the top of a raised shoulder) one pass leaves it short (john, arms overhead: the arm
+    bone 2.5 mm out after one pass, none after two)."""
     import warp as wp
 
     from sim.press_kernels import apply_push, bone_press_requests, spread_push, vertex_normals
@@ -196,6 +204,9 @@ def launch_bone_press(model, data, skin, record: bool = False) -> list:
     if model.press_points is None:
         return []
     skin_mesh_over(model, data, skin)
+    testing, asking = (
+        (data.press_asked, data.press_asked_again) if again else (model.press_all, data.press_asked)
+    )
     return [
         wp.launch(
             vertex_normals,
@@ -220,15 +231,21 @@ def launch_bone_press(model, data, skin, record: bool = False) -> list:
                 data.skin_mesh.id,
                 BONE_PRESS_REACH,
                 BONE_PRESS_FACING,
+                testing,
             ],
-            outputs=[data.bone_push],
+            outputs=[data.bone_push, asking],
             device=model.device,
             record_cmd=record,
         ),
         wp.launch(
             spread_push,
             dim=model.n_vertices,
-            inputs=[model.adjacency_offsets, model.adjacency, data.bone_push, PUSH_SHARE],
+            inputs=[
+                model.adjacency_offsets,
+                model.adjacency,
+                data.bone_push,
+                PUSH_SHARE_AGAIN if again else PUSH_SHARE,
+            ],
             outputs=[data.bone_spread],
             device=model.device,
             record_cmd=record,
@@ -574,6 +591,7 @@ def record_frame(model, data, params) -> tuple[list, object]:
             launch_bone_clearance(model, data, current, record=True)
             + launch_bone_press(model, data, current, record=True),
         ),
+        ("bones_again", launch_bone_press(model, data, current, again=True, record=True)),
         ("press", launch_muscle_surface(model, data, current, p.press_muscles, record=True)),
     ]
     return stages, current

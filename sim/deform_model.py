@@ -44,12 +44,13 @@ BONE_REACH = 0.03
 #: off every bone pushed it out in many small places (walk: sharp-fold edge share 0.47 % ->
 #: 0.84 %) for bones that the anchoring already keeps inside.
 CLEARANCE_BONES = ("patella",)
-#: The bone press (`_build_bone_press`): bone vertices less than BONE_PRESS_DEPTH (m) under
-#: the rest skin, one per BONE_PRESS_SPACING (m) cell of each bone, keep the skin outside them
-#: by their rest depth, at most BONE_PRESS_CLEARANCE (m), looking for the skin within
-#: BONE_PRESS_REACH (m), where the way out and the bone's normal agree (cosine >=
-#: BONE_PRESS_FACING), and not where the skin moves with the bone (its skinning weight on
-#: the bone's segment >= BONE_PRESS_RIGID_WEIGHT). 1 mm rather than the kneecaps' 5 mm: the
+#: The bone press (`_build_bone_press`): points of the bones' surface (`_bone_surface`) less
+#: than BONE_PRESS_DEPTH (m) under the rest skin, one per BONE_PRESS_SPACING (m) cell of each
+#: bone, keep the skin outside them by their rest depth, at most BONE_PRESS_CLEARANCE (m),
+#: looking for the skin within BONE_PRESS_REACH (m), where the way out and the bone's normal
+#: agree (cosine >= BONE_PRESS_FACING), and not where the skin moves with the bone (its
+#: skinning weight on the bone's segment >= BONE_PRESS_RIGID_WEIGHT). 1 mm rather than the
+#: kneecaps' 5 mm: the
 #: press then acts only where a bone would otherwise come through (john walk: sharp folds
 #: 0.66 % at 1 mm, 0.85 % at 5 mm); 2 cm deep rather than 1 cm: the top of the shoulder
 #: blade, 1-1.5 cm under the skin at rest, came 10 mm out in the run; 4 mm cells rather than
@@ -806,6 +807,7 @@ def _build_bone_press(model, fitted, params) -> None:
     if len(rows) == 0:
         return
     model.press_points = _array(model, bones[rows].astype(np.float32), wp.vec3)
+    model.press_all = _array(model, np.ones(len(rows), np.int32), wp.int32)
     model.press_point_normals = _array(model, normals[rows].astype(np.float32), wp.vec3)
     model.press_point_segments = _array(model, segments[rows], wp.int32)
     clearance = np.minimum(depth[near], BONE_PRESS_CLEARANCE).astype(np.float32)

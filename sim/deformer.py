@@ -458,7 +458,7 @@ class Deformer:
             if name == "relax" and use_inertia and not data.has_history:
                 wp.copy(data.previous, target)
                 wp.copy(data.before, target)
-            if name in ("bones", "press") and data.skin_mesh is not None:
+            if name in ("bones", "bones_again", "press") and data.skin_mesh is not None:
                 data.skin_mesh.refit()
             if name == "relax" and model.skips_rigid:  # vertices an iteration skips stay anchored
                 for buffer in data.relax_buffers[: min(p.iterations, 2)]:

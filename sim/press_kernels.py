@@ -251,18 +251,24 @@ def bone_press_requests(
     skin_mesh: wp.uint64,
     reach: float,
     min_facing: float,
+    testing: wp.array[wp.int32],
     push: wp.array[float],
+    asking: wp.array[wp.int32],
 ):
-    """Per bone point i (rest coordinates and outward normal, moved by its segment): the skin
-    must lie at least clearance[i] (m) outside it (`depth_under_skin`, within `reach`, m);
-    where it lies closer by e, each vertex of the closest face asks to be pushed out by e
-    (push (V,) keeps the largest ask: an atomic max, which does not depend on the order of the
-    threads). Only where the way out and the bone's normal agree (cosine >= `min_facing`) is
-    that skin over the bone: in a crease the closest skin can be the other side's (the
-    belly's over the thigh's bone). The skin's triangles are larger than the bones' sharp
-    features (the trochanters, the edges of the shoulder blades), so the bone is tested
-    against the skin's faces, not the skin's vertices against the bone."""
+    """Per bone point i with testing[i] != 0 (rest coordinates and outward normal, moved by its
+    segment): the skin must lie at least clearance[i] (m) outside it (`depth_under_skin`, within
+    `reach`, m); where it lies closer by e, each vertex of the closest face asks to be pushed
+    out by e (push (V,) keeps the largest ask: an atomic max, which does not depend on the
+    order of the threads) and asking[i] = 1 (else 0: a second pass tests only those). Only
+    where the way out and the bone's normal agree (cosine >= `min_facing`) is that skin over
+    the bone: in a crease the closest skin can be the other side's (the belly's over the
+    thigh's bone). The skin's triangles are larger than the bones' sharp features (the
+    trochanters, the edges of the shoulder blades), so the bone is tested against the skin's
+    faces, not the skin's vertices against the bone."""
     i = wp.tid()
+    asking[i] = 0
+    if testing[i] == 0:
+        return
     s = bone_point_segments[i]
     rot = seg_rot[s]
     b = rot * bone_points[i] + seg_trans[s]
@@ -273,6 +279,7 @@ def bone_press_requests(
         wp.atomic_max(push, skin_faces[f], e)
         wp.atomic_max(push, skin_faces[f + 1], e)
         wp.atomic_max(push, skin_faces[f + 2], e)
+        asking[i] = 1
 
 
 @wp.kernel

@@ -167,9 +167,20 @@ def test_the_squat_keeps_the_thigh_bone_under_the_skin(john_model):
         assert (now - before).max() < 0.002, (name, (now - before).max())
 
 
-def bone_press(skin, faces, points, normals, clearance, facing=0.3, reach=0.03, flip_normals=False):
-    """Run the bone press once on `skin` (identity motion): the pushed skin (V, 3). With
-    `flip_normals` the skin's vertex normals are turned inward, as in a tight crease."""
+def bone_press(
+    skin,
+    faces,
+    points,
+    normals,
+    clearance,
+    facing=0.3,
+    reach=0.03,
+    flip_normals=False,
+    testing=None,
+):
+    """Run the bone press once on `skin` (identity motion): the pushed skin (V, 3) and which
+    bone points asked for a push (P,). With `flip_normals` the skin's vertex normals are turned
+    inward, as in a tight crease; `testing=` (P,): the points tested (default all)."""
     import warp as wp
 
     from sim.press_kernels import apply_push, bone_press_requests
@@ -181,6 +192,7 @@ def bone_press(skin, faces, points, normals, clearance, facing=0.3, reach=0.03, 
     mesh = wp.Mesh(points=skin32, indices=flat)
     push = wp.zeros(len(skin), dtype=float, device="cpu")
     n = len(points)
+    asking = wp.zeros(n, dtype=wp.int32, device="cpu")
     wp.launch(
         bone_press_requests,
         n,
@@ -196,15 +208,18 @@ def bone_press(skin, faces, points, normals, clearance, facing=0.3, reach=0.03, 
             mesh.id,
             reach,
             facing,
+            arr(
+                np.ones(n, np.int32) if testing is None else np.asarray(testing, np.int32), wp.int32
+            ),
         ],
-        outputs=[push],
+        outputs=[push, asking],
         device="cpu",
     )
     wp.launch(
         apply_push, len(skin), inputs=[skin_normals, push], outputs=[push, skin32], device="cpu"
     )
     assert not push.numpy().any()  # the pushes are used up for the next frame
-    return skin32.numpy().astype(np.float64)
+    return skin32.numpy().astype(np.float64), asking.numpy()
 
 
 def test_bone_press_pushes_the_skin_out_over_a_bone_that_comes_through():
@@ -218,16 +233,22 @@ def test_bone_press_pushes_the_skin_out_over_a_bone_that_comes_through():
     top = np.array([[0.0, 0.0, 0.105]])
     up = np.array([[0.0, 0.0, 1.0]])
     deep = np.array([[0.0, 0.0, 0.02]])
-    pushed = bone_press(
+    pushed, asked = bone_press(
         sphere.vertices, sphere.faces, np.vstack([top, deep]), np.vstack([up, up]), 0.001
     )
+    np.testing.assert_array_equal(asked, [1, 0])
     depth = -signed_distance(pushed, sphere.faces, top)[0]
     assert 0.0007 <= depth <= 0.003, depth
     moved = np.linalg.norm(pushed - sphere.vertices, axis=1) > 1e-7
     assert 1 <= moved.sum() <= 6
     assert np.all(sphere.vertices[moved, 2] > 0.095)
-    away = bone_press(sphere.vertices, sphere.faces, top, -up, 0.001)
+    away, asked = bone_press(sphere.vertices, sphere.faces, top, -up, 0.001)
     np.testing.assert_allclose(away, sphere.vertices, atol=1e-7)
+    assert not asked.any()
+    # a point left out of the pass (the second pass tests only those that asked) pushes nothing
+    untested, asked = bone_press(sphere.vertices, sphere.faces, top, up, 0.001, testing=[0])
+    np.testing.assert_allclose(untested, sphere.vertices, atol=1e-7)
+    assert not asked.any()
 
 
 def test_bone_press_asks_rays_where_the_skin_normal_says_the_bone_is_out():
@@ -236,7 +257,7 @@ def test_bone_press_asks_rays_where_the_skin_normal_says_the_bone_is_out():
     pushes nothing. Trusting the normals pushed that skin 6 mm out, every frame, in mary's run."""
     sphere = trimesh.creation.icosphere(subdivisions=4, radius=0.1)
     inside = np.array([[0.0, 0.0, 0.095]])
-    pushed = bone_press(
+    pushed, _ = bone_press(
         sphere.vertices, sphere.faces, inside, [[0.0, 0.0, -1.0]], 0.001, flip_normals=True
     )
     np.testing.assert_allclose(pushed, sphere.vertices, atol=1e-7)
