@@ -71,9 +71,10 @@ def tuck_bones(
 
     bone_faces (K, 3) index bone_vertices (no face joins two bones, so each bone bends on its
     own); bone_offsets (B + 1,) split the vertices into the bones named bone_names (B,).
-    The report: vertices less than `margin` deep before and after, the deepest point outside
-    before and after (m), and per bone that was moved its largest push (m) and the vertices
-    moved.
+    The report: vertices less than `margin` deep before and after, the deepest vertex outside
+    before and after (m), the same for the points on the faces (`face_points_...`, with the
+    bones whose face points are still shallow after), and per bone that was moved its largest
+    push (m) and the vertices moved.
     """
     from fitting.bone_fit import DistanceBounds, SkinQuery
 
@@ -140,6 +141,9 @@ def tuck_bones(
         "face_points_tested": len(face_depth),
         "face_points_shallow_after": int((face_depth > -margin + TUCK_TOLERANCE_M).sum()),
         "face_points_max_outside_after_m": float(max(face_depth.max(initial=0.0), 0.0)),
+        "face_points_shallow_bones": on_faces.shallow_bones(
+            face_depth, margin, np.asarray(bone_offsets), bone_names
+        ),
         "bones": {
             bone_names[b]: {"max_push_m": float(largest[b]), "vertices_moved": int(counts[b])}
             for b in np.flatnonzero(counts)
@@ -184,6 +188,13 @@ class _FacePoints:
             _, out[rows], d = self.known.query_exact(p, rows)
             depth[rows] = np.nan_to_num(d, nan=-np.inf)
         return depth, out
+
+    def shallow_bones(self, depth: np.ndarray, margin: float, offsets: np.ndarray, names):
+        """{bone name: its face points less than `margin` deep} for the bones that have any."""
+        shallow = depth > -margin + TUCK_TOLERANCE_M
+        bone = np.searchsorted(offsets, self.faces[self.face[shallow], 0], side="right") - 1
+        counts = np.bincount(bone, minlength=len(names))
+        return {names[b]: int(counts[b]) for b in np.flatnonzero(counts)}
 
     def corner_needs(self, need: np.ndarray, out: np.ndarray):
         """For every corner of a face with a point that needs a push (need (S,) m, > 0): the

@@ -117,4 +117,5 @@ def test_a_coarse_bone_whose_faces_cross_a_groove_is_tucked_between_its_vertices
     after = signed_distance(skin.vertices, skin.faces, tucked)
     assert after.max() <= -margin + 5e-4, after.max()
     assert report["face_points_max_outside_after_m"] == 0.0
+    assert report["face_points_shallow_bones"] == {}
     assert signed_distance(skin.vertices, skin.faces, moved).max() <= -margin + 5e-4
