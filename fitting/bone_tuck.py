@@ -103,11 +103,12 @@ def tuck_bones(
             before, before_faces = depth.copy(), face_depth
         need = np.maximum(depth + margin, 0.0)
         # A point on a face asks its corners for its push, along its own way out (a corner's
-        # own closest skin can lie elsewhere: across the mouth, around the sole's edge).
+        # own closest skin can lie elsewhere: across the sacrum's cleft, around a bone's edge).
         driven, driven_need, driven_out = on_faces.corner_needs(face_depth + margin, face_out)
-        # Not where the corner's own way out points elsewhere: the bone then fills a thin
-        # part of the body (the roof of the mouth under the nose, a toe), and pushing it off
-        # one side pushes it through the other.
+        # Not where the corner's own way out points elsewhere: the bone then fills a part of
+        # the body too thin for both of its sides (the eyelids over the skull's faces across
+        # an eye socket, the lips, a toe), and pushing it off one side pushes it through the
+        # other.
         known_corner = np.isfinite(depth[driven])
         agree = np.einsum("ij,ij->i", outward[driven], driven_out) >= TUCK_AGREEMENT
         take = (driven_need > need[driven]) & (agree | ~known_corner)
