@@ -64,6 +64,13 @@ BONE_PRESS_DEPTH = 0.02
 BONE_PRESS_DEEP_BONES = ("humerus", "cervical")
 BONE_PRESS_DEEP_DEPTH = 0.05
 BONE_PRESS_SPACING = 0.004
+#: Points deeper than BONE_PRESS_FINE_DEPTH (m) at rest, one per BONE_PRESS_COARSE_SPACING (m)
+#: cell instead (but the deep bones'): the skin comes that close to them only where it is
+#: pressed flat over a broad area. john: 21,918 press points -> 14,154; the walk's worst bone
+#: 0.6 -> 0.8 mm, max's run and walk the same (6.7, 4.8 mm), the range-of-motion poses the same.
+#: With the deep bones coarsened too, the neck vertebrae came 8.8 mm into max's mouth in the run.
+BONE_PRESS_FINE_DEPTH = 0.01
+BONE_PRESS_COARSE_SPACING = 0.008
 BONE_PRESS_REACH = 0.03
 BONE_PRESS_CLEARANCE = 0.001
 BONE_PRESS_RIGID_WEIGHT = 0.99
@@ -758,8 +765,9 @@ def _bone_surface(fitted, spacing: float):
 def _build_bone_press(model, fitted, params) -> None:
     """Rest-time part of the bone press (`sim.press_kernels.bone_press_requests`): the points of
     the bones' surfaces (`_bone_surface`) near the rest skin (`BONE_PRESS_DEPTH`), one per
-    `BONE_PRESS_SPACING` cell of each bone, their segments and clearances. press_points None:
-    off (`bone_clearance` < 0)."""
+    `BONE_PRESS_SPACING` cell of each bone (`BONE_PRESS_COARSE_SPACING` deeper than
+    `BONE_PRESS_FINE_DEPTH`), their segments and clearances. press_points None: off
+    (`bone_clearance` < 0)."""
     import warp as wp
 
     from sim.press_kernels import bone_depths
@@ -803,6 +811,18 @@ def _build_bone_press(model, fitted, params) -> None:
     limit = np.where(deep_bone[bone_of[first]], BONE_PRESS_DEEP_DEPTH, BONE_PRESS_DEPTH)
     near = np.isfinite(depth) & (depth > 0.0) & (depth < limit)
     near &= _skin_weight_of(fitted, bones[first], segments[first]) < BONE_PRESS_RIGID_WEIGHT
+    # Deeper than BONE_PRESS_FINE_DEPTH, one point per coarser cell (not for the deep bones,
+    # whose points are deep by design).
+    coarse = np.flatnonzero(near & (depth > BONE_PRESS_FINE_DEPTH) & ~deep_bone[bone_of[first]])
+    if len(coarse):
+        cells = np.floor((bones[first[coarse]] - bones.min(axis=0)) / BONE_PRESS_COARSE_SPACING)
+        cells = cells.astype(np.int64)
+        key = np.ravel_multi_index(
+            (bone_of[first[coarse]], *cells.T), (bone_of.max() + 1, *(cells.max(axis=0) + 1))
+        )
+        kept = np.zeros(len(coarse), dtype=bool)
+        kept[np.unique(key, return_index=True)[1]] = True
+        near[coarse[~kept]] = False
     rows = first[near]
     if len(rows) == 0:
         return
