@@ -60,3 +60,20 @@ def points_on_faces(
     f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)[face]
     v = np.asarray(vertices, dtype=np.float64)
     return np.einsum("sk,skd->sd", weights, v[f])
+
+
+def one_per_cell(
+    points: np.ndarray, groups: np.ndarray, spacing: float, origin: np.ndarray | None = None
+) -> np.ndarray:
+    """Sorted indices (K,) of the first of `points` (N, 3) in each cube of side `spacing` (m,
+    cubes from `origin`, default the points' minimum) of each group (`groups` (N,) int, e.g.
+    the bone of each point): an even thinning that keeps vertices before face points when
+    they come first."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(p) == 0:
+        return np.zeros(0, dtype=np.int64)
+    corner = p.min(axis=0) if origin is None else np.asarray(origin, dtype=np.float64)
+    cells = np.floor((p - corner) / spacing).astype(np.int64)
+    g = np.asarray(groups, dtype=np.int64)
+    key = np.ravel_multi_index((g, *cells.T), (g.max() + 1, *(cells.max(axis=0) + 1)))
+    return np.sort(np.unique(key, return_index=True)[1])

@@ -770,6 +770,7 @@ def _build_bone_press(model, fitted, params) -> None:
     (`bone_clearance` < 0)."""
     import warp as wp
 
+    from fitting.surface_samples import one_per_cell
     from sim.press_kernels import bone_depths
 
     model.press_points = None
@@ -780,9 +781,7 @@ def _build_bone_press(model, fitted, params) -> None:
     deep_bone = np.array(
         [any(key in name for key in BONE_PRESS_DEEP_BONES) for name in fitted.bone_names]
     )
-    cells = np.floor((bones - bones.min(axis=0)) / BONE_PRESS_SPACING).astype(np.int64)
-    key = np.ravel_multi_index((bone_of, *cells.T), (bone_of.max() + 1, *(cells.max(axis=0) + 1)))
-    first = np.sort(np.unique(key, return_index=True)[1])
+    first = one_per_cell(bones, bone_of, BONE_PRESS_SPACING)
     rest_skin = np.asarray(fitted.skin_vertices, dtype=np.float32)
     skin_faces = np.asarray(fitted.skin_faces, np.int32)
     rest_normals = area_weighted_normals(rest_skin.astype(np.float64), skin_faces)
@@ -815,13 +814,15 @@ def _build_bone_press(model, fitted, params) -> None:
     # whose points are deep by design).
     coarse = np.flatnonzero(near & (depth > BONE_PRESS_FINE_DEPTH) & ~deep_bone[bone_of[first]])
     if len(coarse):
-        cells = np.floor((bones[first[coarse]] - bones.min(axis=0)) / BONE_PRESS_COARSE_SPACING)
-        cells = cells.astype(np.int64)
-        key = np.ravel_multi_index(
-            (bone_of[first[coarse]], *cells.T), (bone_of.max() + 1, *(cells.max(axis=0) + 1))
-        )
         kept = np.zeros(len(coarse), dtype=bool)
-        kept[np.unique(key, return_index=True)[1]] = True
+        kept[
+            one_per_cell(
+                bones[first[coarse]],
+                bone_of[first[coarse]],
+                BONE_PRESS_COARSE_SPACING,
+                origin=bones.min(axis=0),
+            )
+        ] = True
         near[coarse[~kept]] = False
     rows = first[near]
     if len(rows) == 0:

@@ -35,6 +35,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from fitting.surface_samples import one_per_cell
+
 #: Muscle surface points deeper outside the skin than this (m) count as outside.
 MUSCLE_OUTSIDE_THRESHOLD = 0.002
 #: Bone surface points further than this (m) inside the rest skin are not tested (they cannot
@@ -265,12 +267,7 @@ class LayerMeter:
         bones = np.asarray(self.bone_points, dtype=np.float64)
         # Only bone points near the rest surface (or outside it) are tested each frame, one per
         # cell of each bone.
-        cells = np.floor((bones - bones.min(axis=0)) / BONE_TEST_SPACING).astype(np.int64)
-        key = np.ravel_multi_index(
-            (np.asarray(self.bone_of_point, dtype=np.int64), *cells.T),
-            (len(self.bone_names), *(cells.max(axis=0) + 1)),
-        )
-        first = np.sort(np.unique(key, return_index=True)[1])
+        first = one_per_cell(bones, self.bone_of_point, BONE_TEST_SPACING)
         depth_out = query.outside_depths(bones[first])
         near = self._near_surface(query, bones[first], depth_out)
         self._bone_rows = first[near]

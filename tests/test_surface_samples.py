@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from fitting.surface_samples import points_on_faces, triangle_samples
+from fitting.surface_samples import one_per_cell, points_on_faces, triangle_samples
 
 
 def test_a_long_face_gets_a_barycentric_grid_without_its_corners_and_a_short_one_none():
@@ -30,3 +30,17 @@ def test_a_long_face_gets_a_barycentric_grid_without_its_corners_and_a_short_one
 def test_spacing_must_be_positive():
     with pytest.raises(ValueError, match="spacing"):
         triangle_samples(np.zeros((3, 3)), np.array([[0, 1, 2]]), 0.0)
+
+
+def test_one_point_per_cell_of_each_group_the_first_one_kept():
+    points = np.array(
+        [[0.0, 0, 0], [0.001, 0, 0], [0.0025, 0, 0], [0.005, 0, 0], [0.001, 0, 0], [0.009, 0, 0]]
+    )
+    groups = np.array([0, 0, 0, 0, 1, 1])
+    # 3 mm cells from the minimum: group 0 has cells 0, 0, 0, 1; group 1 cells 0 and 3
+    np.testing.assert_array_equal(one_per_cell(points, groups, 0.003), [0, 3, 4, 5])
+    # cells from another origin move the boundaries: [-2, 1), [1, 4), [4, 7) mm
+    np.testing.assert_array_equal(
+        one_per_cell(points, groups, 0.003, origin=(-0.002, 0, 0)), [0, 1, 3, 4, 5]
+    )
+    assert len(one_per_cell(np.zeros((0, 3)), np.zeros(0, int), 0.003)) == 0
