@@ -813,9 +813,9 @@ def _use_skin_weights(model, p: AnchorParams, verts: np.ndarray, out) -> np.ndar
 
 
 def dominant_segments(lbs_indices: np.ndarray, lbs_weights: np.ndarray) -> np.ndarray:
-    """(V,) int: each vertex's segment of largest LBS weight (lbs_indices, lbs_weights (V, w))."""
+    """(V,) int64: each vertex's segment of largest LBS weight (lbs_indices, lbs_weights (V, w))."""
     idx, w = np.asarray(lbs_indices), np.asarray(lbs_weights)
-    return idx[np.arange(len(idx)), np.argmax(w, axis=1)]
+    return idx[np.arange(len(idx)), np.argmax(w, axis=1)].astype(np.int64)
 
 
 def far_skin_share(distances: np.ndarray, p: AnchorParams) -> np.ndarray:

@@ -77,3 +77,27 @@ def one_per_cell(
     g = np.asarray(groups, dtype=np.int64)
     key = np.ravel_multi_index((g, *cells.T), (g.max() + 1, *(cells.max(axis=0) + 1)))
     return np.sort(np.unique(key, return_index=True)[1])
+
+
+def surface_points(
+    vertices: np.ndarray, faces: np.ndarray, vertex_offsets: np.ndarray, spacing: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The surface of several meshes stored end to end (the fit's bones) as points: every vertex,
+    then the `triangle_samples` of the faces longer than `spacing` (m).
+
+    Args:
+        vertices: (N, 3) m.  faces: (T, 3) global vertex indices; no face joins two meshes.
+        vertex_offsets: (B + 1,) where each mesh's vertices start.  spacing: m, > 0.
+
+    Returns:
+        points (N + S, 3), mesh (N + S,) int64 the mesh of each point, and the face (S,) and
+        weights (S, 3) of the face points (for `points_on_faces` of other per-vertex values).
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    offsets = np.asarray(vertex_offsets, dtype=np.int64)
+    face, weights = triangle_samples(v, f, spacing)
+    mesh_of_vertex = np.repeat(np.arange(len(offsets) - 1), np.diff(offsets))
+    mesh_of_face = np.searchsorted(offsets, f[face, 0], side="right") - 1
+    points = np.concatenate([v, points_on_faces(v, f, face, weights)])
+    return points, np.concatenate([mesh_of_vertex, mesh_of_face]), face, weights

@@ -50,11 +50,10 @@ CLEARANCE_BONES = ("patella",)
 #: looking for the skin within BONE_PRESS_REACH (m), where the way out and the bone's normal
 #: agree (cosine >= BONE_PRESS_FACING), and not where the skin moves with the bone (its
 #: skinning weight on the bone's segment >= BONE_PRESS_RIGID_WEIGHT). 1 mm rather than the
-#: kneecaps' 5 mm: the
-#: press then acts only where a bone would otherwise come through (john walk: sharp folds
-#: 0.66 % at 1 mm, 0.85 % at 5 mm); 2 cm deep rather than 1 cm: the top of the shoulder
-#: blade, 1-1.5 cm under the skin at rest, came 10 mm out in the run; 4 mm cells rather than
-#: 6 mm: a finger's phalanx came 2.04 mm out between 6 mm samples.
+#: kneecaps' 5 mm: the press then acts only where a bone would otherwise come through (john
+#: walk: sharp folds 0.66 % at 1 mm, 0.85 % at 5 mm); 2 cm deep rather than 1 cm: the top of
+#: the shoulder blade, 1-1.5 cm under the skin at rest, came 10 mm out in the run; 4 mm cells
+#: rather than 6 mm: a finger's phalanx came 2.04 mm out between 6 mm samples.
 BONE_PRESS_DEPTH = 0.02
 #: Bones (name contains one of these) pressed from deeper, BONE_PRESS_DEEP_DEPTH (m): the
 #: head of the arm bone lies 3-4 cm under the armpit's skin at rest, and with the arm raised
@@ -739,27 +738,20 @@ def _skin_weight_of(fitted, points: np.ndarray, segments: np.ndarray) -> np.ndar
 
 
 def _bone_surface(fitted, spacing: float):
-    """Every bone's surface as points: its vertices, then on faces longer than `spacing` (m) the
-    points of `fitting.surface_samples.triangle_samples` (the sacrum's faces are 1-3 cm across).
+    """Every bone's surface as points (`fitting.surface_samples.surface_points`: its vertices,
+    then points on its faces longer than `spacing`, m; the sacrum's faces are 1-3 cm across).
     Returns points (P, 3) m, unit outward normals (P, 3) (area-weighted vertex normals,
     interpolated on the faces) and the bone of each point (P,)."""
-    from fitting.surface_samples import points_on_faces, triangle_samples
+    from fitting.surface_samples import points_on_faces, surface_points
 
-    vertices = np.asarray(fitted.bone_vertices, dtype=np.float64)
     faces = np.asarray(fitted.bone_faces, dtype=np.int64)
-    offsets = np.asarray(fitted.bone_vertex_offsets, dtype=np.int64)
-    normals = area_weighted_normals(vertices, faces)
-    face, weights = triangle_samples(vertices, faces, spacing)
-    on_faces = points_on_faces(vertices, faces, face, weights)
+    points, bone_of, face, weights = surface_points(
+        fitted.bone_vertices, faces, fitted.bone_vertex_offsets, spacing
+    )
+    normals = area_weighted_normals(np.asarray(fitted.bone_vertices, dtype=np.float64), faces)
     face_normals = points_on_faces(normals, faces, face, weights)
     face_normals /= np.maximum(np.linalg.norm(face_normals, axis=1, keepdims=True), 1e-12)
-    bone_of = np.repeat(np.arange(len(offsets) - 1), np.diff(offsets))
-    face_bone = np.searchsorted(offsets, faces[face, 0], side="right") - 1
-    return (
-        np.concatenate([vertices, on_faces]),
-        np.concatenate([normals, face_normals]),
-        np.concatenate([bone_of, face_bone]),
-    )
+    return points, np.concatenate([normals, face_normals]), bone_of
 
 
 def _build_bone_press(model, fitted, params) -> None:

@@ -400,7 +400,7 @@ def layer_meter_for(model, device: str = "cpu", n_around: int = 12) -> LayerMete
     """A `LayerMeter` for a `FittedModel`: its muscle groups (surface points in the stage
     layout, `n_around` per ring), bone surfaces (vertices and points on the faces) and
     segments, fold places by dominant segment."""
-    from fitting.surface_samples import points_on_faces, triangle_samples
+    from fitting.surface_samples import surface_points
     from sim.metrics import dominant_vertex_segments
 
     s = np.asarray(model.slice_centres).shape[1]
@@ -408,15 +408,8 @@ def layer_meter_for(model, device: str = "cpu", n_around: int = 12) -> LayerMete
     names = tuple(dict.fromkeys(model.muscle_groups))
     index = {g: i for i, g in enumerate(names)}
     group_of_muscle = np.array([index[g] for g in model.muscle_groups], dtype=np.int64)
-    bone_offsets = np.asarray(model.bone_vertex_offsets, dtype=np.int64)
-    counts = np.diff(bone_offsets)
-    bone_vertices = np.asarray(model.bone_vertices, dtype=np.float64)
-    bone_faces = np.asarray(model.bone_faces, dtype=np.int64)
-    face, weights = triangle_samples(bone_vertices, bone_faces, BONE_TEST_SPACING)
-    bone_of_face = np.searchsorted(bone_offsets, bone_faces[face, 0], side="right") - 1
-    bone_of_point = np.concatenate([np.repeat(np.arange(len(counts)), counts), bone_of_face])
-    bone_points = np.concatenate(
-        [bone_vertices, points_on_faces(bone_vertices, bone_faces, face, weights)]
+    bone_points, bone_of_point, _, _ = surface_points(
+        model.bone_vertices, model.bone_faces, model.bone_vertex_offsets, BONE_TEST_SPACING
     )
     segments = np.asarray(model.bone_segments, dtype=np.int64)
     return LayerMeter(

@@ -20,6 +20,7 @@ import math
 
 import numpy as np
 
+from fitting.anchoring import dominant_segments as dominant_vertex_segments
 from scenes import mesh_volume
 
 #: Frames per block of the clip-wide metrics (bounds their temporaries, not their results).
@@ -166,13 +167,6 @@ def triangle_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
         a = p[:, f[:, 0]]
         out[frames] = np.cross(p[:, f[:, 1]] - a, p[:, f[:, 2]] - a)
     return out
-
-
-def dominant_vertex_segments(lbs_indices: np.ndarray, lbs_weights: np.ndarray) -> np.ndarray:
-    """(V,) int64 the segment of each vertex's largest skinning weight."""
-    idx = np.asarray(lbs_indices)
-    best = np.argmax(np.asarray(lbs_weights), axis=1)
-    return idx[np.arange(len(idx)), best].astype(np.int64)
 
 
 def dominant_triangle_segments(

@@ -3,7 +3,12 @@
 import numpy as np
 import pytest
 
-from fitting.surface_samples import one_per_cell, points_on_faces, triangle_samples
+from fitting.surface_samples import (
+    one_per_cell,
+    points_on_faces,
+    surface_points,
+    triangle_samples,
+)
 
 
 def test_a_long_face_gets_a_barycentric_grid_without_its_corners_and_a_short_one_none():
@@ -44,3 +49,17 @@ def test_one_point_per_cell_of_each_group_the_first_one_kept():
         one_per_cell(points, groups, 0.003, origin=(-0.002, 0, 0)), [0, 1, 3, 4, 5]
     )
     assert len(one_per_cell(np.zeros((0, 3)), np.zeros(0, int), 0.003)) == 0
+
+
+def test_surface_points_of_meshes_end_to_end_keep_their_mesh():
+    """Two triangles stored end to end: a small one (no face points) and a 1 cm one."""
+    small = np.array([[0, 0, 0], [0.001, 0, 0], [0, 0.001, 0]])
+    large = np.array([[1, 0, 0], [1.01, 0, 0], [1, 0.01, 0]])
+    vertices = np.vstack([small, large])
+    faces = np.array([[0, 1, 2], [3, 4, 5]])
+    points, mesh, face, weights = surface_points(vertices, faces, np.array([0, 3, 6]), 0.003)
+    np.testing.assert_array_equal(points[:6], vertices)
+    np.testing.assert_array_equal(mesh[:6], [0, 0, 0, 1, 1, 1])
+    assert len(face) > 0 and np.all(face == 1) and np.all(mesh[6:] == 1)
+    np.testing.assert_allclose(points[6:], points_on_faces(vertices, faces, face, weights))
+    assert np.all(points[6:, 0] >= 1.0)
