@@ -20,6 +20,10 @@ order and skips the geoms (their names are kept in `Muscle.wrap_geoms`). F_max i
 fpmax, fvmax; when the MJCF `force` is negative MuJoCo's compiler replaces it by
 scale / actuator_acc0, so the compiled value is always the peak isometric force; all 416 set
 `force` explicitly). PCSA = F_max / sigma with sigma = 0.3 MPa, initial radius = sqrt(PCSA / pi).
+
+Bones: one per mesh geom, moving with its body's segment, but for the meshes of
+`SPLIT_BONES` (the cervical spine), which are cut into the pieces below and beyond a skin
+skeleton joint after the skeleton is placed (`_split_bones`).
 """
 
 from __future__ import annotations
@@ -36,6 +40,7 @@ from scenes.generic_skeleton_map import (
     MIDLINE_TOLERANCE_M,
     MUSCLE_REGIONS,
     SEGMENT_ROOT_BODIES,
+    SPLIT_BONES,
     split_side,
 )
 from scenes.mesh_volume import mesh_volume
@@ -239,8 +244,10 @@ def load_generic_model() -> GenericModel:
     bones = _bones(model, data, body_segment)
     _check_canonical_frame(bones)
     skeleton = _skeleton(model, data, bones)
+    bones = _split_bones(bones, skeleton)
     sagittal_x = float(skeleton.heads[JOINT_INDEX["Hips"], 0])
     muscles = _muscles(model, data, body_segment, sagittal_x)
+    _check_no_sites_on_split_bodies(bones, muscles)
     segment_bodies = tuple(
         tuple(b for b in body_names if body_segment[b] == i) for i in range(len(JOINT_NAMES))
     )
@@ -330,6 +337,67 @@ def _bones(model, data, body_segment: dict[str, int]) -> tuple[BoneMesh, ...]:
             )
         )
     return tuple(bones)
+
+
+def _mesh_pieces(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(N,) connected-component label of every vertex of a triangle mesh (faces (M, 3))."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]]])
+    n = len(vertices)
+    graph = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n, n))
+    return connected_components(graph, directed=False)[1]
+
+
+def _sub_bone(bone: BoneMesh, keep: np.ndarray, name: str, segment: int) -> BoneMesh:
+    """The part of `bone` made of the vertices `keep` (N,) bool, whole pieces only."""
+    index = np.cumsum(keep) - 1
+    faces = bone.faces[keep[bone.faces].all(axis=1)]
+    return BoneMesh(
+        name=name,
+        mesh=name,
+        body=bone.body,
+        segment=segment,
+        vertices=_frozen(bone.vertices[keep]),
+        faces=_frozen(index[faces], dtype=np.int32),
+    )
+
+
+def _split_bones(bones: tuple[BoneMesh, ...], skeleton: Skeleton) -> tuple[BoneMesh, ...]:
+    """`bones` with each mesh of `SPLIT_BONES` cut in two: its pieces whose centroid lies
+    beyond the head of the table's joint, along that joint's segment (head -> tail), become a
+    bone of their own on that segment; the rest keep the bone's name and segment."""
+    out = []
+    for bone in bones:
+        if bone.mesh not in SPLIT_BONES:
+            out.append(bone)
+            continue
+        joint, name = SPLIT_BONES[bone.mesh]
+        j = JOINT_INDEX[joint]
+        head, axis = skeleton.heads[j], skeleton.tails[j] - skeleton.heads[j]
+        labels = _mesh_pieces(bone.vertices, bone.faces)
+        centroids = np.array(
+            [bone.vertices[labels == k].mean(axis=0) for k in range(labels.max() + 1)]
+        )
+        beyond = ((centroids - head) @ axis > 0.0)[labels]
+        if beyond.all() or not beyond.any():
+            raise ValueError(f"MyoFullBody mesh {bone.mesh!r} does not span joint {joint}")
+        out.append(_sub_bone(bone, ~beyond, bone.name, bone.segment))
+        out.append(_sub_bone(bone, beyond, name, j))
+    return tuple(out)
+
+
+def _check_no_sites_on_split_bodies(bones: tuple[BoneMesh, ...], muscles) -> None:
+    """Raise if a muscle site sits on the body of a split mesh: a site there would have to
+    follow its piece, and MyoFullBody has none (no neck muscles), so nothing does that."""
+    split = {b.body for b in bones if b.mesh in SPLIT_BONES}
+    for m in muscles:
+        if split & set(m.site_bodies):
+            raise ValueError(
+                f"MyoFullBody muscle {m.name!r} has a site on body {sorted(split)}, whose bone "
+                "mesh is split between segments (scenes.generic_skeleton_map.SPLIT_BONES)"
+            )
 
 
 def _check_canonical_frame(bones: tuple[BoneMesh, ...]) -> None:

@@ -1,6 +1,6 @@
 """The documented tables that tie MyoFullBody (musclemimic-models) to the `cmu_mb` skeleton.
 
-Three tables, all plain data, read by `scenes.generic_model`:
+Four tables, all plain data, read by `scenes.generic_model`:
 
 `JOINT_MAP`: for every `cmu_mb` joint (in `scenes.skeleton.JOINT_NAMES` order) where its head
 (the joint centre) and its tail sit on the generic model, as landmark specs evaluated at the
@@ -45,7 +45,10 @@ child of the femur in the MJCF, but under knee flexion (0 -> 1.5 rad) its origin
 the femur frame and 13 mm in the tibia frame, so it starts segment LeftLeg/RightLeg.
 `humphant_*` (first glenohumeral phantom, rotated by `elv_angle`) starts the Arm segment: the
 four shoulder joints elv_angle, shoulder_elv, shoulder1_r2, shoulder_rot together make the
-glenohumeral joint. Segments LHipJoint, RHipJoint and Neck1 own no body.
+glenohumeral joint. Segments LHipJoint, RHipJoint and Neck1 own no body (Neck1 owns the upper
+cervical vertebrae, `SPLIT_BONES`).
+
+`SPLIT_BONES`: bone meshes cut into pieces that move with different segments.
 
 `MUSCLE_REGIONS`: colouring groups. A muscle's group is `<side>_<region>` where region comes
 from the segment of its more distal path end (the end segment with more ancestors in the cmu_mb
@@ -126,6 +129,16 @@ def _side_bodies(side: str) -> dict[str, str]:
         table[f"{digit}proxph_{side}"] = f"{s}HandIndex1"
     return table
 
+
+#: Bone meshes that MyoFullBody keeps rigid on one body but that the skin skeleton bends:
+#: mesh -> (cmu_mb joint, name of the new bone). The mesh's pieces (its connected components:
+#: vertebrae and discs) whose centroid lies beyond that joint's head along its segment become
+#: the new bone, which moves with that joint; the rest keeps the mesh's name and body segment
+#: (no muscle site sits on these bodies; the loader checks). The cervical spine is one mesh
+#: on the "neck" body, while a skin skeleton bends its neck at Neck and again at Neck1 (the CMU
+#: walk bends Neck1 35-47 degrees against Neck): rigid on Neck, the upper vertebrae came 4.8 mm
+#: into max's mouth in the walk and 6.7 mm in the run; split, 2.9 and 1.4 mm.
+SPLIT_BONES: dict[str, tuple[str, str]] = {"hat_cervical": ("Neck1", "hat_cervical_upper")}
 
 #: MuJoCo body where a segment starts -> cmu_mb joint name of that segment.
 SEGMENT_ROOT_BODIES: dict[str, str] = {

@@ -516,7 +516,7 @@ def test_john_criteria_are_finite_and_in_range(john_fit):
     counts = crit["counts"]
     assert counts == {
         "skin_vertices": 13380,
-        "bones": 102,
+        "bones": 103,
         "bone_vertices": 144439,
         "muscles": 416,
         "slices_per_muscle": 5,

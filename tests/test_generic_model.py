@@ -45,7 +45,8 @@ def test_counts_and_summary(gm):
     s = gm.summary()
     assert s["muscles"] == 416
     assert len({m.name for m in gm.muscles}) == 416
-    assert s["bones"] == 102  # every mesh geom (the MJCF also declares one unused "thorax" mesh)
+    # Every mesh geom (the MJCF also declares one unused "thorax" mesh), the cervical spine in two.
+    assert s["bones"] == 103
     assert s["sites"] == 1586
     assert s["wrapped_muscles"] == 176
     assert s["skeleton_joints"] == 31
@@ -123,7 +124,7 @@ def test_bone_volume_matches_trimesh_on_closed_meshes(gm):
             closed += 1
             assert bone.volume == pytest.approx(mesh.volume, rel=1e-9), bone.name
         assert bone.volume > 0.0, bone.name
-    assert closed == 76  # 26 of the 102 meshes have holes or flipped faces
+    assert closed == 76  # 26 of the 102 meshes have holes or flipped faces (both cervical parts)
 
 
 def test_rest_pose_satisfies_the_joint_couplings(gm, mj):
@@ -146,7 +147,8 @@ def test_every_body_bone_and_site_in_exactly_one_segment(gm):
         assert all(gm.body_segment[b] == i for b in seg)
     assert sum(len(gm.segment_bones(i)) for i in range(31)) == len(gm.bones)
     for bone in gm.bones:
-        assert bone.segment == gm.body_segment[bone.body]
+        if bone.name != "hat_cervical_upper":
+            assert bone.segment == gm.body_segment[bone.body]
     points, offsets, segments = gm.muscle_site_arrays()
     assert points.shape == (1586, 3) and offsets[-1] == 1586
     assert segments.min() >= 0 and segments.max() < 31
@@ -154,7 +156,42 @@ def test_every_body_bone_and_site_in_exactly_one_segment(gm):
         assert [gm.body_segment[b] for b in m.site_bodies] == m.site_segments.tolist()
     # Empty segments are exactly the zero-bone links; all others hold bone.
     empty = {JOINT_NAMES[i] for i in range(31) if not gm.segment_bones(i)}
-    assert empty == {"LHipJoint", "RHipJoint", "Neck1"}
+    assert empty == {"LHipJoint", "RHipJoint"}
+
+
+def _pieces(vertices, faces):
+    """Connected-component label of every vertex (faces (M, 3))."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    edges = np.concatenate([faces[:, :2], faces[:, 1:]])
+    n = len(vertices)
+    graph = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n, n))
+    return connected_components(graph, directed=False)[1]
+
+
+def test_the_cervical_spine_is_split_by_vertebra_at_the_upper_neck_joint(gm, mj):
+    """The one cervical mesh of MyoFullBody's neck body becomes two bones: the vertebrae
+    (and discs) below the Neck1 joint on Neck, those above it on Neck1, whole pieces each."""
+    lower, upper = gm.bone("hat_cervical"), gm.bone("hat_cervical_upper")
+    assert lower.body == upper.body == "neck"
+    assert (JOINT_NAMES[lower.segment], JOINT_NAMES[upper.segment]) == ("Neck", "Neck1")
+    model, _ = mj
+    mid = model.mesh("hat_cervical").id
+    assert len(lower.vertices) + len(upper.vertices) == model.mesh_vertnum[mid]
+    assert len(lower.faces) + len(upper.faces) == model.mesh_facenum[mid]
+    sk = gm.skeleton
+    j = sk.index("Neck1")
+    axis = sk.tails[j] - sk.heads[j]
+    for bone, above in ((lower, False), (upper, True)):
+        assert bone.faces.min() == 0 and bone.faces.max() == len(bone.vertices) - 1
+        labels = _pieces(bone.vertices, bone.faces)
+        for k in range(labels.max() + 1):
+            centroid = bone.vertices[labels == k].mean(axis=0)
+            assert (((centroid - sk.heads[j]) @ axis) > 0.0) == above
+    # Seven vertebrae and their discs: both parts hold several pieces.
+    assert _pieces(lower.vertices, lower.faces).max() >= 3
+    assert _pieces(upper.vertices, upper.faces).max() >= 3
 
 
 def test_phantoms_and_patella_follow_their_bones(gm, mj):
@@ -300,6 +337,8 @@ def test_spine_chain_and_leaf_tails(gm):
     toe_tail = sk.tails[sk.index("LeftToeBase")]
     assert _box_distance(toe_tail, toes) < 0.005 and toe_tail[1] < toes[:, 1].min() + 0.01
     # The cervical joints sit in the cervical spine mesh.
-    cervical = gm.bone("hat_cervical").vertices
+    cervical = np.concatenate(
+        [gm.bone("hat_cervical").vertices, gm.bone("hat_cervical_upper").vertices]
+    )
     for n in ("Neck", "Neck1", "Head"):
         assert _box_distance(sk.heads[sk.index(n)], cervical) == 0.0, n

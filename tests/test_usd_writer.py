@@ -202,7 +202,7 @@ def test_skeleton_joints_and_world_transforms(stage, static, frames):
 def test_bones_follow_their_segments(stage, model, static, frames):
     bones = [p for p in stage.GetPrimAtPath("/Body/Bones").GetChildren()]
     meshes = [m for seg in bones for m in seg.GetChildren()]
-    assert len(meshes) == len(model.bone_names) == 102
+    assert len(meshes) == len(model.bone_names) == 103
     names = sorted(m.GetDisplayName() or m.GetName() for m in meshes)
     assert names == sorted(model.bone_names)
     index = {n: b for b, n in enumerate(model.bone_names)}

@@ -1,7 +1,7 @@
 """Speed, size and memory of the streaming USD writer (for `anatomorph bench usd`).
 
 `bench_usd()` writes `n_frames` frames of a fitted body (the built-in `john` by default: 13,380
-skin points, 416 muscles, 102 bones, 31 joints) with `UsdAnimationWriter` and reports the
+skin points, 416 muscles, 103 bones, 31 joints) with `UsdAnimationWriter` and reports the
 writer's own seconds (the frame data is made beforehand, outside the timing), the file size, and
 how much the process's resident memory grew while writing. Every frame is different (a rigid
 motion of the whole fitted body: a turn about the vertical axis while walking forward at

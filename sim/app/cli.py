@@ -93,7 +93,7 @@ def _add_fit(sub) -> None:
         "fit",
         help="fit the generic bones and muscles inside a skin -> NAME.fit.npz (+ NAME.xml)",
         description=(
-            "Fit the generic anatomical model (MyoFullBody: 102 bones, 416 muscles) inside a "
+            "Fit the generic anatomical model (MyoFullBody: 102 bone meshes, 416 muscles) inside a "
             "skin: scale it onto the skin skeleton (paper §4.2, fingers and toes included), "
             "give the muscles eq. 1 scaled PCSA slices (§4.3), morph them to fill the room "
             "between bones and skin (§4.4), and measure the fit. Writes the fitted model "
