@@ -23,6 +23,11 @@ the BVH's own (a vector perpendicular to the BVH bone at rest, carried to our re
 turns with our bone as the BVH's turns with its bone). The other candidate,
 R_ours(t) = R_bvh(t) · R_bvh(rest)^-1 · R_ours(rest) without A, keeps directions only where the
 two rest poses agree: it would carry the T-pose vs A-pose difference into every frame.
+The neck's two bones (`ALIGN_CHAINS`) are aligned as one: both take the A that carries the
+BVH's rest direction from its neck's base to its head joint onto ours. Our neck keeps its own
+curve, and the direction from its base to the head joint is the BVH's at rest (within 2 degrees
+over the CMU walk and run, whose necks bend their two bones differently from ours); the head,
+as every other bone, takes its own.
 Where a bone has no direction in one skeleton (the CMU Hips, Spine1 and hands have zero length
 in the BVH), A_i is its parent's (the root's: identity), so the joint's local rotation is
 transferred as it is. Since G_b(rest) is a pose of the clip itself, a constant change of a
@@ -73,6 +78,13 @@ REQUIRED_JOINTS: tuple[str, ...] = (
 MIN_DIRECTION_LENGTH = 1e-3
 #: A child's head within this distance of a bone's tail makes it the bone's "tail child", m.
 TAIL_CHILD_TOLERANCE = 1e-4
+#: Runs of our bones aligned as one (`_align_chains`): the neck's two bones. Their split
+#: differs between skeletons: the CMU neck's two bones lean 5 and 7.5 degrees back at rest,
+#: MakeHuman's lower neck stands upright and its upper neck leans 34 degrees forward, so bone by
+#: bone the upper neck turned 41 degrees against the lower one in every frame, the head moved
+#: 4-5 cm back over the shoulders and the neck vertebrae came into the mouth (max walk 2.9 mm
+#: beyond rest; aligned as one, 0.8 mm). The head keeps its own direction.
+ALIGN_CHAINS: tuple[tuple[str, ...], ...] = (("Neck", "Neck1"),)
 
 
 class RetargetError(InputError):
@@ -199,6 +211,8 @@ class RetargetedMotion(FrameClock):
         alignments: (J, 3, 3) rest alignment A_i (BVH rest direction -> ours).
         direction_joint: (J,) BVH child joint whose direction our bone follows, -1 if none.
         direction_end: (J,) BVH End Site index our (leaf) bone follows, -1 if none.
+        chains: the runs of `ALIGN_CHAINS` aligned as one (our joint indices): each run's
+            direction, not each bone's, follows the BVH's.
         scale: root translation scale (leg-length ratio).
         in_place: True when no position channel at or above the BVH's hips moves.
         rest_frame: the BVH rest used: a frame index, or None for zero rotations.
@@ -216,6 +230,7 @@ class RetargetedMotion(FrameClock):
     alignments: np.ndarray
     direction_joint: np.ndarray
     direction_end: np.ndarray
+    chains: tuple[tuple[int, ...], ...]
     scale: float
     in_place: bool
     rest_frame: int | None = None
@@ -229,9 +244,18 @@ class RetargetedMotion(FrameClock):
         return int(self.deltas.shape[0])
 
     @property
+    def chained(self) -> np.ndarray:
+        """(J,) bool: our bone is in a run aligned as one (`chains`)."""
+        mask = np.zeros(len(self.direction_joint), dtype=bool)
+        for run in self.chains:
+            mask[list(run)] = True
+        return mask
+
+    @property
     def aligned(self) -> np.ndarray:
-        """(J,) bool: our bone has a BVH direction to follow (`direction_joint/end`)."""
-        return (self.direction_joint >= 0) | (self.direction_end >= 0)
+        """(J,) bool: our bone follows a BVH direction of its own (`direction_joint/end`), not
+        as part of a run (`chained`)."""
+        return ((self.direction_joint >= 0) | (self.direction_end >= 0)) & ~self.chained
 
     def positions(self) -> np.ndarray:
         """(F, J, 3) world position of every joint head, metres (our bone lengths)."""
@@ -577,6 +601,7 @@ def retarget(
         else:
             direction_end[j] = k
 
+    chained = _align_chains(skeleton, src, rest_pos, direction_joint, align)
     _, world = motion.forward_kinematics()
     frames = motion.n_frames
     deltas = np.empty((frames, count, 3, 3))
@@ -602,12 +627,33 @@ def retarget(
         alignments=align,
         direction_joint=direction_joint,
         direction_end=direction_end,
+        chains=chained,
         scale=scale,
         in_place=in_place,
         rest_frame=rest_frame,
         lead_in=choice.lead_in,
         rest_how=choice.how,
     )
+
+
+def _align_chains(skeleton, src, rest_pos, direction_joint, align) -> tuple[tuple[int, ...], ...]:
+    """In place: every run of `ALIGN_CHAINS` whose bones all follow a BVH joint takes one
+    alignment, the smallest rotation from the BVH's rest direction over the run (its first
+    bone's joint to its last bone's direction joint) to ours (first head -> last tail).
+    Returns the runs so aligned, as our joint indices."""
+    index = {n: i for i, n in enumerate(skeleton.names)}
+    done = []
+    for chain in ALIGN_CHAINS:
+        ids = tuple(index[n] for n in chain if n in index)
+        if len(ids) != len(chain) or any(direction_joint[j] < 0 for j in ids):
+            continue
+        d_bvh = rest_pos[direction_joint[ids[-1]]] - rest_pos[src[ids[0]]]
+        d_ours = skeleton.tails[ids[-1]] - skeleton.heads[ids[0]]
+        if min(np.linalg.norm(d_bvh), np.linalg.norm(d_ours)) < MIN_DIRECTION_LENGTH:
+            continue
+        align[list(ids)] = minimal_rotation(d_bvh, d_ours)
+        done.append(ids)
+    return tuple(done)
 
 
 def _root_path(

@@ -128,15 +128,16 @@ def test_kinematic_matches_the_retargeted_pose(art, walk_moved, walk_kinematic):
 
 @pytest.mark.parametrize("path", [WALK, RUN], ids=["walk", "run"])
 def test_kinematic_bone_directions_match_the_bvh(path, john, art, model):
-    """Every mapped bone on every frame (T-pose frame included) points where the BVH bone
-    points, within 1 degree (measured: < 1e-5 degrees)."""
+    """Every bone aligned on its own on every frame (T-pose frame included) points where the
+    BVH bone points, within 1 degree (measured: < 1e-5 degrees); the neck's two bones, aligned
+    as one, are tested in tests/test_retarget.py."""
     motion = read_bvh(path)
     moved = retarget(motion, john.skeleton)
     out = drive_kinematic(art, moved, model)
     pos, _ = motion.forward_kinematics()
     ends = motion.end_site_positions()
     bones = np.flatnonzero(moved.aligned)
-    assert len(bones) == 27
+    assert len(bones) == 25
     local = np.einsum("jba,jb->ja", art.rest_rotations[bones], john.skeleton.bone_vectors[bones])
     ours = np.einsum("fjab,jb->fja", out.rotations()[:, bones], local)
     tips = np.where(
@@ -146,7 +147,7 @@ def test_kinematic_bone_directions_match_the_bvh(path, john, art, model):
     )
     theirs = tips - pos[:, moved.mapping.sources[bones]]
     err = angle_deg(ours, theirs)
-    assert err.shape == (motion.n_frames, 27)
+    assert err.shape == (motion.n_frames, 25)
     assert err.max() < 1.0
     assert err.max() < 1e-5
 

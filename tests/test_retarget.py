@@ -248,8 +248,37 @@ def test_bone_directions_follow_the_bvh(path, skeleton):
     moved = retarget(motion, skeleton)
     d_bvh, bones = bvh_bone_directions(motion, moved)
     err = angle_deg(d_bvh, our_bone_directions(moved, bones))
-    assert err.shape == (motion.n_frames, 27)  # all but Hips, Spine1 and the two hands
+    assert err.shape == (motion.n_frames, 25)  # all but Hips, Spine1, the hands and the neck
     assert err.max() < EXACT_DEG
+
+
+@pytest.mark.parametrize("path", [WALK, RUN], ids=["walk", "run"])
+def test_the_neck_follows_the_bvh_as_one_and_keeps_its_curve(path, skeleton):
+    """The neck's two bones take one alignment: the direction from our neck's base to our head
+    joint is the BVH's at its rest, and within 2 degrees in every frame (the two necks' bones
+    are split differently), and at the rest both bones turn alike (our upper neck keeps its
+    lean on the lower one; bone by bone it would turn 17-20 degrees against it on john, 41 on
+    max)."""
+    motion = read_bvh(path)
+    moved = retarget(motion, skeleton)
+    neck, upper, head = (skeleton.index(n) for n in ("Neck", "Neck1", "Head"))
+    assert moved.chains == ((neck, upper),)
+    assert moved.chained[[neck, upper]].all() and not moved.aligned[[neck, upper]].any()
+    pos, _ = motion.forward_kinematics()
+    src = moved.mapping.sources
+    d_bvh = pos[:, moved.direction_joint[upper]] - pos[:, src[neck]]
+    ours = moved.positions()
+    err = angle_deg(d_bvh, ours[:, head] - ours[:, neck])
+    f0 = moved.rest_frame
+    assert err[f0] < EXACT_DEG and err.max() < 2.0
+    np.testing.assert_allclose(moved.deltas[f0, upper], moved.deltas[f0, neck], atol=1e-9)
+    # Bone by bone, the two alignments would differ by 17-20 degrees.
+    a_neck, a_upper = (
+        rodrigues(pos[f0, moved.direction_joint[j]] - pos[f0, src[j]], skeleton.bone_vectors[j])
+        for j in (neck, upper)
+    )
+    turn = np.degrees(np.arccos(np.clip((np.trace(a_neck.T @ a_upper) - 1.0) / 2.0, -1.0, 1.0)))
+    assert turn > 15.0
 
 
 def test_twist_is_the_bvh_twist(walk, walk_retarget):
@@ -271,7 +300,7 @@ def test_twist_is_the_bvh_twist(walk, walk_retarget):
         ours_now = moved.deltas[:, j] @ (rodrigues(d_bvh, moved.skeleton.bone_vectors[j]) @ perp)
         assert angle_deg(bvh_now, ours_now).max() < EXACT_DEG
         checked += 1
-    assert checked == 27
+    assert checked == 25
 
 
 def twist_deg(rotations: np.ndarray, axis: np.ndarray) -> np.ndarray:
