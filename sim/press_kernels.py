@@ -262,9 +262,12 @@ def bone_press_requests(
     order of the threads) and asking[i] = 1 (else 0: a second pass tests only those). Only
     where the way out and the bone's normal agree (cosine >= `min_facing`) is that skin over
     the bone: in a crease the closest skin can be the other side's (the belly's over the
-    thigh's bone). The skin's triangles are larger than the bones' sharp features (the
-    trochanters, the edges of the shoulder blades), so the bone is tested against the skin's
-    faces, not the skin's vertices against the bone."""
+    thigh's bone). A point outside the skin whose closest skin faces away asks for no push
+    but asking[i] = 1, so that the second pass looks again once the skin round it has been
+    pushed (a neck vertebra 7-17 mm into the mouth, whose nearest wall is edge-on to it: mary
+    walk 1.9 -> 1.4 mm beyond rest). The skin's triangles are larger than the bones' sharp
+    features (the trochanters, the edges of the shoulder blades), so the bone is tested
+    against the skin's faces, not the skin's vertices against the bone."""
     i = wp.tid()
     asking[i] = 0
     if testing[i] == 0:
@@ -274,12 +277,15 @@ def bone_press_requests(
     b = rot * bone_points[i] + seg_trans[s]
     d, out, face = depth_under_skin(b, skin_mesh, skin_normals, skin_faces, reach)
     e = clearance[i] - d
-    if face >= 0 and e > 0.0 and wp.dot(out, rot * bone_normals[i]) >= min_facing:
-        f = face * 3
-        wp.atomic_max(push, skin_faces[f], e)
-        wp.atomic_max(push, skin_faces[f + 1], e)
-        wp.atomic_max(push, skin_faces[f + 2], e)
-        asking[i] = 1
+    if face >= 0 and e > 0.0:
+        if wp.dot(out, rot * bone_normals[i]) >= min_facing:
+            f = face * 3
+            wp.atomic_max(push, skin_faces[f], e)
+            wp.atomic_max(push, skin_faces[f + 1], e)
+            wp.atomic_max(push, skin_faces[f + 2], e)
+            asking[i] = 1
+        elif d < 0.0:
+            asking[i] = 1
 
 
 @wp.kernel

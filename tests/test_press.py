@@ -242,9 +242,14 @@ def test_bone_press_pushes_the_skin_out_over_a_bone_that_comes_through():
     moved = np.linalg.norm(pushed - sphere.vertices, axis=1) > 1e-7
     assert 1 <= moved.sum() <= 6
     assert np.all(sphere.vertices[moved, 2] > 0.095)
-    away, asked = bone_press(sphere.vertices, sphere.faces, top, -up, 0.001)
+    # Facing away: outside, it pushes nothing but asks to be looked at again (second pass);
+    # 0.5 mm inside (closer than its clearance), it neither pushes nor asks.
+    shallow = np.array([[0.0, 0.0, 0.0995]])
+    away, asked = bone_press(
+        sphere.vertices, sphere.faces, np.vstack([top, shallow]), -np.vstack([up, up]), 0.001
+    )
     np.testing.assert_allclose(away, sphere.vertices, atol=1e-7)
-    assert not asked.any()
+    np.testing.assert_array_equal(asked, [1, 0])
     # a point left out of the pass (the second pass tests only those that asked) pushes nothing
     untested, asked = bone_press(sphere.vertices, sphere.faces, top, up, 0.001, testing=[0])
     np.testing.assert_allclose(untested, sphere.vertices, atol=1e-7)
