@@ -193,10 +193,10 @@ def launch_bone_press(model, data, skin, again: bool = False, record: bool = Fal
     """The bone press of skin points `skin`, in place (`sim.press_kernels.bone_press_requests`;
     none without press points): the skin's normals, the pushes the bones ask for, spread one
     ring (`PUSH_SHARE`), the pushes. `again`: a second pass, over the skin as the first left
-    it (the mesh refitted in between), of the bone points that asked for a push in the first,
-    unspread (`PUSH_SHARE_AGAIN`): where the skin's normals are tilted from the way out (a
-    fold, the top of a raised shoulder) one pass leaves it short (john, arms overhead: the arm
-    bone 2.5 mm out after one pass, none after two)."""
+    it (the mesh refitted in between), of the bone points that asked for a push (or were found
+    outside) in the first, unspread (`PUSH_SHARE_AGAIN`): where the skin's normals are tilted
+    from the way out (a fold, the top of a raised shoulder) one pass leaves it short (john,
+    arms overhead: the arm bone 2.5 mm out after one pass, none after two)."""
     import warp as wp
 
     from sim.press_kernels import apply_push, bone_press_requests, spread_push, vertex_normals
