@@ -69,8 +69,11 @@ BONE_PRESS_DEPTH = 0.02
 #: head of the arm bone lies 3-4 cm under the armpit's skin at rest, and with the arm raised
 #: past 150 degrees that skin, which follows the chest, folds onto it; the neck vertebrae of
 #: a thick neck (max) lie 2-3 cm behind the mouth's inner wall, which follows the head (max
-#: walk: 13.1 mm into the mouth with the humerus alone, 6.4 mm with the neck too).
-BONE_PRESS_DEEP_BONES = ("humerus", "cervical")
+#: walk: 13.1 mm into the mouth with the humerus alone, 6.4 mm with the neck too); the shoulder
+#: blades, whose inner border and lower angle lie 2-4 cm under the back's skin and turn out
+#: with the arm raised forward (max's at 170 degrees: 10.6 mm out from 2 cm, none from 5 cm,
+#: with the shoulders' volume restoration at `VOLUME_SHARES`).
+BONE_PRESS_DEEP_BONES = ("humerus", "cervical", "scapula")
 BONE_PRESS_DEEP_DEPTH = 0.05
 BONE_PRESS_SPACING = 0.004
 #: Points deeper than BONE_PRESS_FINE_DEPTH (m) at rest, one per BONE_PRESS_COARSE_SPACING (m)
