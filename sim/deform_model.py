@@ -17,7 +17,6 @@ import time
 import numpy as np
 
 from scenes.errors import InputError
-from scenes.generic_skeleton_map import split_side
 from scenes.skeleton import MIN_BONE_LENGTH
 
 #: The joints whose skin region the volume restoration keeps (by the child segment's name: the
@@ -31,15 +30,6 @@ VOLUME_JOINTS = tuple(
     for side in ("Left", "Right")
     for seg in ("Arm", "ForeArm", "Hand", "UpLeg", "Leg", "Foot")
 )
-#: Share of its deficit each of these joints' regions gives back (by the child segment's name
-#: without its side), on top of `SimParams.volume_restore`; the others give back all of it.
-#: The shoulder's region takes in the side of the chest and the inside of the arm: with the
-#: arm down it loses volume where the two sheets press together, and giving it all back
-#: pushed them into each other (john walk: 590 self-intersecting pairs, LBS 502; sharp folds
-#: 0.65 %). With the arm raised past 150 degrees the deficit holds the armpit's skin over the
-#: head of the arm bone (none given back: the arm bone 3.0 mm out with the arms overhead).
-#: 0.3: walk 525 pairs, 0.63 %; arms overhead 1266 pairs (1416 with all), bones 0.8 mm.
-VOLUME_SHARES = {"Arm": 0.3}
 #: The segments whose muscle-anchored skin (largest LBS weight on one of these, anchored to a
 #: muscle part) takes `SimParams.leg_offset_smoothing` further smoothing steps.
 LEG_SMOOTHING_SEGMENTS = ("LeftUpLeg", "RightUpLeg", "LeftLeg", "RightLeg")
@@ -69,11 +59,8 @@ BONE_PRESS_DEPTH = 0.02
 #: head of the arm bone lies 3-4 cm under the armpit's skin at rest, and with the arm raised
 #: past 150 degrees that skin, which follows the chest, folds onto it; the neck vertebrae of
 #: a thick neck (max) lie 2-3 cm behind the mouth's inner wall, which follows the head (max
-#: walk: 13.1 mm into the mouth with the humerus alone, 6.4 mm with the neck too); the shoulder
-#: blades, whose inner border and lower angle lie 2-4 cm under the back's skin and turn out
-#: with the arm raised forward (max's at 170 degrees: 10.6 mm out from 2 cm, none from 5 cm,
-#: with the shoulders' volume restoration at `VOLUME_SHARES`).
-BONE_PRESS_DEEP_BONES = ("humerus", "cervical", "scapula")
+#: walk: 13.1 mm into the mouth with the humerus alone, 6.4 mm with the neck too).
+BONE_PRESS_DEEP_BONES = ("humerus", "cervical")
 BONE_PRESS_DEEP_DEPTH = 0.05
 BONE_PRESS_SPACING = 0.004
 #: Points deeper than BONE_PRESS_FINE_DEPTH (m) at rest, one per BONE_PRESS_COARSE_SPACING (m)
@@ -611,8 +598,7 @@ def _build_anchoring(model, fitted, params, skip_rigid: bool) -> None:
 
 
 def _build_regions(model, fitted, params) -> None:
-    """The joint regions of the volume restoration (`joint_regions`, `VOLUME_JOINTS`, each
-    region's share of its deficit `VOLUME_SHARES` folded into its inverse denominator)."""
+    """The joint regions of the volume restoration (`joint_regions`, `VOLUME_JOINTS`)."""
     import warp as wp
 
     rest_skin = np.asarray(fitted.skin_vertices, dtype=np.float64)
@@ -641,8 +627,6 @@ def _build_regions(model, fitted, params) -> None:
         _array(model, vert_faces[1], wp.int32),
     ]
     inv_denom = np.where(denom > 0, 1.0 / np.maximum(denom, 1e-30), 0.0)
-    for j, name in enumerate(fitted.joint_names):
-        inv_denom[j] *= VOLUME_SHARES.get(split_side(name)[1], 1.0)
     model.inv_denom = _array(model, inv_denom, float)
 
 
