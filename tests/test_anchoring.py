@@ -337,13 +337,14 @@ def test_painted_weights_give_way_where_they_reach_past_the_nearest_bone(model, 
 
     auto = compute_anchors(model)
     names = list(model.joint_names)
-    neck, head = names.index("Neck"), names.index("Head")
+    # The neck vertebrae move with Neck (the lower ones) and Neck1 (the upper ones).
+    neck, head = [names.index("Neck"), names.index("Neck1")], names.index("Head")
     idx, w = top_skin_weights(model.lbs_indices, model.lbs_weights, auto.k_nearest)
     painted_head = (idx[:, 0] == head) & (w[:, 0] == 1.0)
-    nearest_neck = (anchors.kinds[:, 0] == KIND_BONE) & (anchors.indices[:, 0] == neck)
+    nearest_neck = (anchors.kinds[:, 0] == KIND_BONE) & np.isin(anchors.indices[:, 0], neck)
     wall = np.flatnonzero(painted_head & nearest_neck & (anchors.distances[:, 0] < 0.012))
     assert len(wall) >= 10
-    neck_weight = np.where(auto.indices[wall] == neck, auto.weights[wall], 0.0).sum(axis=1)
+    neck_weight = np.where(np.isin(auto.indices[wall], neck), auto.weights[wall], 0.0).sum(axis=1)
     assert np.median(neck_weight) > 0.5, neck_weight
     # in the mouth, not on the outside of the neck: behind the lips, in front of the spine
     assert np.all(model.skin_vertices[wall, 1] > -0.07)
