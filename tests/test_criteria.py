@@ -449,7 +449,7 @@ def john_fit():
     start = time.perf_counter()
     crit = fit_criteria(**args)
     elapsed = time.perf_counter() - start
-    print(f"\nfit_criteria on john (416 muscles, 102 bones): {elapsed:.2f} s")
+    print(f"\nfit_criteria on john (416 muscles, 103 bones): {elapsed:.2f} s")
     print(format_criteria_table(crit))
     return args, slices, crit
 
