@@ -23,11 +23,13 @@ the BVH's own (a vector perpendicular to the BVH bone at rest, carried to our re
 turns with our bone as the BVH's turns with its bone). The other candidate,
 R_ours(t) = R_bvh(t) · R_bvh(rest)^-1 · R_ours(rest) without A, keeps directions only where the
 two rest poses agree: it would carry the T-pose vs A-pose difference into every frame.
-The neck's two bones (`ALIGN_CHAINS`) are aligned as one: both take the A that carries the
-BVH's rest direction from its neck's base to its head joint onto ours. Our neck keeps its own
-curve, and the direction from its base to the head joint is the BVH's at rest (within 2 degrees
-over the CMU walk and run, whose necks bend their two bones differently from ours); the head,
-as every other bone, takes its own.
+The neck's two bones (`ALIGN_CHAINS`) take alignments between the chest's and the head's: the
+lower neck a third of the way from the chest's A to the head's, the upper neck two thirds. Our
+neck keeps its own curve under a head that turns as the BVH's does: the two necks hold their
+heads differently at rest (the CMU neck's bones lean back, MakeHuman's upper neck leans forward
+under the head), and bone by bone that difference became two opposite kinks in every frame,
+31 degrees at the neck's base and 40 at the skull on the CMU walk (john), for a chest-to-head
+turn of 9. The head, as every other bone, takes its own.
 Where a bone has no direction in one skeleton (the CMU Hips, Spine1 and hands have zero length
 in the BVH), A_i is its parent's (the root's: identity), so the joint's local rotation is
 transferred as it is. Since G_b(rest) is a pose of the clip itself, a constant change of a
@@ -78,12 +80,16 @@ REQUIRED_JOINTS: tuple[str, ...] = (
 MIN_DIRECTION_LENGTH = 1e-3
 #: A child's head within this distance of a bone's tail makes it the bone's "tail child", m.
 TAIL_CHILD_TOLERANCE = 1e-4
-#: Runs of our bones aligned as one (`_align_chains`): the neck's two bones. Their split
-#: differs between skeletons: the CMU neck's two bones lean 5 and 7.5 degrees back at rest,
-#: MakeHuman's lower neck stands upright and its upper neck leans 34 degrees forward, so bone by
-#: bone the upper neck turned 41 degrees against the lower one in every frame, the head moved
-#: 4-5 cm back over the shoulders and the neck vertebrae came into the mouth (max walk 2.9 mm
-#: beyond rest; aligned as one, 0.8 mm). The head keeps its own direction.
+#: Runs of our bones whose alignments lie between their parent's and their end's
+#: (`_align_chains`): the neck's two bones. Their split differs between skeletons: the CMU
+#: neck's two bones lean 5 and 7.5 degrees back at rest, MakeHuman's lower neck stands upright
+#: and its upper neck leans 34 degrees forward. Bone by bone, the upper neck turned 41 degrees
+#: against the lower one in every frame and the neck vertebrae came into the mouth (max walk
+#: 2.9 mm beyond rest). Aligned as one (the BVH's base-to-head direction), the kinks moved to
+#: the neck's ends (31 and 40 degrees on the CMU walk), where the upper vertebrae pushed into
+#: the mouth's inner wall (john walk sharp folds 0.65 %, 0.25 of them there; LBS 0.45 %).
+#: Between the chest's and the head's: 3 degrees at each of the three joints; john walk
+#: 0.40 % (LBS 0.37 %), max walk 0.61 -> 0.46 % (LBS 0.47 %).
 ALIGN_CHAINS: tuple[tuple[str, ...], ...] = (("Neck", "Neck1"),)
 
 
@@ -211,8 +217,9 @@ class RetargetedMotion(FrameClock):
         alignments: (J, 3, 3) rest alignment A_i (BVH rest direction -> ours).
         direction_joint: (J,) BVH child joint whose direction our bone follows, -1 if none.
         direction_end: (J,) BVH End Site index our (leaf) bone follows, -1 if none.
-        chains: the runs of `ALIGN_CHAINS` aligned as one (our joint indices): each run's
-            direction, not each bone's, follows the BVH's.
+        chains: the runs of `ALIGN_CHAINS` aligned together (our joint indices): their bones'
+            alignments lie between the run's parent's and its end's (`_align_chains`), so no
+            bone of a run follows the BVH's direction of its own.
         scale: root translation scale (leg-length ratio).
         in_place: True when no position channel at or above the BVH's hips moves.
         rest_frame: the BVH rest used: a frame index, or None for zero rotations.
@@ -245,7 +252,7 @@ class RetargetedMotion(FrameClock):
 
     @property
     def chained(self) -> np.ndarray:
-        """(J,) bool: our bone is in a run aligned as one (`chains`)."""
+        """(J,) bool: our bone is in a run aligned together (`chains`)."""
         mask = np.zeros(len(self.direction_joint), dtype=bool)
         for run in self.chains:
             mask[list(run)] = True
@@ -601,7 +608,7 @@ def retarget(
         else:
             direction_end[j] = k
 
-    chained = _align_chains(skeleton, src, rest_pos, direction_joint, align)
+    chained = _align_chains(skeleton, src, rest_pos, direction_joint, direction_end, align)
     _, world = motion.forward_kinematics()
     frames = motion.n_frames
     deltas = np.empty((frames, count, 3, 3))
@@ -636,16 +643,33 @@ def retarget(
     )
 
 
-def _align_chains(skeleton, src, rest_pos, direction_joint, align) -> tuple[tuple[int, ...], ...]:
-    """In place: every run of `ALIGN_CHAINS` whose bones all follow a BVH joint takes one
-    alignment, the smallest rotation from the BVH's rest direction over the run (its first
-    bone's joint to its last bone's direction joint) to ours (first head -> last tail).
-    Returns the runs so aligned, as our joint indices."""
+def _align_chains(
+    skeleton, src, rest_pos, direction_joint, direction_end, align
+) -> tuple[tuple[int, ...], ...]:
+    """In place: every run of `ALIGN_CHAINS` whose bones all follow a BVH joint takes the
+    alignments between its parent's and its end's (the run's last bone's child that has its
+    own direction): bone k of n turns (k + 1) / (n + 1) of the way from the one to the other
+    (`slerp_alignment`). Where the run has no such parent or end, its bones take one alignment,
+    the smallest rotation from the BVH's rest direction over the run (its first bone's joint to
+    its last bone's direction joint) to ours (first head -> last tail). Returns the runs so
+    aligned, as our joint indices."""
     index = {n: i for i, n in enumerate(skeleton.names)}
+    parents = np.asarray(skeleton.parents)
     done = []
     for chain in ALIGN_CHAINS:
         ids = tuple(index[n] for n in chain if n in index)
         if len(ids) != len(chain) or any(direction_joint[j] < 0 for j in ids):
+            continue
+        parent = int(parents[ids[0]])
+        ends = [
+            int(c)
+            for c in np.flatnonzero(parents == ids[-1])
+            if src[c] >= 0 and (direction_joint[c] >= 0 or direction_end[c] >= 0)
+        ]
+        if parent >= 0 and ends:
+            for k, j in enumerate(ids):
+                align[j] = slerp_alignment(align[parent], align[ends[0]], (k + 1) / (len(ids) + 1))
+            done.append(ids)
             continue
         d_bvh = rest_pos[direction_joint[ids[-1]]] - rest_pos[src[ids[0]]]
         d_ours = skeleton.tails[ids[-1]] - skeleton.heads[ids[0]]
@@ -654,6 +678,15 @@ def _align_chains(skeleton, src, rest_pos, direction_joint, align) -> tuple[tupl
         align[list(ids)] = minimal_rotation(d_bvh, d_ours)
         done.append(ids)
     return tuple(done)
+
+
+def slerp_alignment(a: np.ndarray, b: np.ndarray, t: float) -> np.ndarray:
+    """The rotation (3, 3) a share t in [0, 1] of the way from rotation a to rotation b (each
+    (3, 3)), along the shortest arc: a exp(t log(a^T b))."""
+    from scipy.spatial.transform import Rotation
+
+    step = Rotation.from_matrix(a.T @ b).as_rotvec()
+    return a @ Rotation.from_rotvec(t * step).as_matrix()
 
 
 def _root_path(

@@ -4,6 +4,7 @@ root scaling, units, in-place clips. Angles are compared in degrees; tolerances 
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 from pathlib import Path
 
@@ -252,33 +253,61 @@ def test_bone_directions_follow_the_bvh(path, skeleton):
     assert err.max() < EXACT_DEG
 
 
+def rotation_deg(r: np.ndarray) -> np.ndarray:
+    """Angle (degrees) of rotation matrices (..., 3, 3)."""
+    cos = (np.trace(r, axis1=-2, axis2=-1) - 1.0) / 2.0
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
 @pytest.mark.parametrize("path", [WALK, RUN], ids=["walk", "run"])
-def test_the_neck_follows_the_bvh_as_one_and_keeps_its_curve(path, skeleton):
-    """The neck's two bones take one alignment: the direction from our neck's base to our head
-    joint is the BVH's at its rest, and within 2 degrees in every frame (the two necks' bones
-    are split differently), and at the rest both bones turn alike (our upper neck keeps its
-    lean on the lower one; bone by bone it would turn 17-20 degrees against it on john, 41 on
-    max)."""
+def test_the_neck_shares_the_turn_from_the_chest_to_the_head(path, skeleton):
+    """The neck's two bones take alignments a third and two thirds of the way from the chest's
+    to the head's: at the BVH's rest the chest-to-head turn is shared evenly by the three
+    joints (Spine1-Neck, Neck-Neck1, Neck1-Head), and the head still turns as the BVH's head
+    (its own alignment). Bone by bone the two neck alignments would differ by 17-20 degrees;
+    as one (the BVH's base-to-head direction), the joints at the neck's ends would carry 31
+    and 40 degrees in opposite senses for a chest-to-head turn of 9 (john)."""
     motion = read_bvh(path)
     moved = retarget(motion, skeleton)
-    neck, upper, head = (skeleton.index(n) for n in ("Neck", "Neck1", "Head"))
+    chest, neck, upper, head = (skeleton.index(n) for n in ("Spine1", "Neck", "Neck1", "Head"))
     assert moved.chains == ((neck, upper),)
     assert moved.chained[[neck, upper]].all() and not moved.aligned[[neck, upper]].any()
+    assert moved.aligned[head]
+    f0 = moved.rest_frame
+    rest = moved.deltas[f0]
+    chain = [chest, neck, upper, head]
+    kinks = [rotation_deg(rest[a].T @ rest[b]) for a, b in itertools.pairwise(chain)]
+    total = rotation_deg(rest[chest].T @ rest[head])
+    np.testing.assert_allclose(kinks, total / 3.0, atol=1e-6)
+    assert total < 15.0
     pos, _ = motion.forward_kinematics()
     src = moved.mapping.sources
-    d_bvh = pos[:, moved.direction_joint[upper]] - pos[:, src[neck]]
-    ours = moved.positions()
-    err = angle_deg(d_bvh, ours[:, head] - ours[:, neck])
-    f0 = moved.rest_frame
-    assert err[f0] < EXACT_DEG and err.max() < 2.0
-    np.testing.assert_allclose(moved.deltas[f0, upper], moved.deltas[f0, neck], atol=1e-9)
-    # Bone by bone, the two alignments would differ by 17-20 degrees.
     a_neck, a_upper = (
         rodrigues(pos[f0, moved.direction_joint[j]] - pos[f0, src[j]], skeleton.bone_vectors[j])
         for j in (neck, upper)
     )
-    turn = np.degrees(np.arccos(np.clip((np.trace(a_neck.T @ a_upper) - 1.0) / 2.0, -1.0, 1.0)))
-    assert turn > 15.0
+    assert rotation_deg(a_neck.T @ a_upper) > 15.0
+
+
+def test_a_neck_without_a_head_is_aligned_as_one(skeleton):
+    """Where the BVH's head is not mapped there is no head alignment to share the turn with:
+    the neck's two bones take one alignment, the smallest rotation from the BVH's rest
+    direction from the neck's base to the head joint onto ours, and that direction follows the
+    BVH's exactly at rest."""
+    motion = read_bvh(WALK)
+    cmu = builtin_table("cmu")
+    entries = {k: (None if v == "Head" else v) for k, v in cmu.entries.items()}
+    moved = retarget(motion, skeleton, dataclasses.replace(cmu, entries=entries))
+    neck, upper, head = (skeleton.index(n) for n in ("Neck", "Neck1", "Head"))
+    assert moved.mapping.sources[head] < 0
+    assert moved.chains == ((neck, upper),)
+    f0 = moved.rest_frame
+    np.testing.assert_allclose(moved.deltas[f0, upper], moved.deltas[f0, neck], atol=1e-9)
+    pos, _ = motion.forward_kinematics()
+    src = moved.mapping.sources
+    d_bvh = pos[f0, moved.direction_joint[upper]] - pos[f0, src[neck]]
+    ours = moved.positions()[f0]
+    assert angle_deg(d_bvh, ours[head] - ours[neck]) < EXACT_DEG
 
 
 def test_twist_is_the_bvh_twist(walk, walk_retarget):
