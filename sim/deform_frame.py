@@ -8,7 +8,13 @@ parameters in, so a change of them needs a new recording (`sim.deformer.Deformer
 
 from __future__ import annotations
 
-from sim.deform_model import BONE_PLANES, BONE_PRESS_FACING, BONE_PRESS_REACH, PRESS_PLANES
+from sim.deform_model import (
+    BONE_PLANES,
+    BONE_PRESS_FACING,
+    BONE_PRESS_OUTSIDE_FACING,
+    BONE_PRESS_REACH,
+    PRESS_PLANES,
+)
 
 #: Weight of the neighbours' mean in each offset smoothing step (`SimParams.offset_smoothing`).
 OFFSET_SMOOTHING_RATE = 0.5
@@ -231,6 +237,7 @@ def launch_bone_press(model, data, skin, again: bool = False, record: bool = Fal
                 data.skin_mesh.id,
                 BONE_PRESS_REACH,
                 BONE_PRESS_FACING,
+                BONE_PRESS_OUTSIDE_FACING,
                 testing,
             ],
             outputs=[data.bone_push, asking],

@@ -74,6 +74,12 @@ BONE_PRESS_REACH = 0.03
 BONE_PRESS_CLEARANCE = 0.001
 BONE_PRESS_RIGID_WEIGHT = 0.99
 BONE_PRESS_FACING = 0.3
+#: ... or, for a bone point already outside the skin, where they do not disagree (cosine >=
+#: BONE_PRESS_OUTSIDE_FACING): over a sharp feature (the tip of a neck vertebra's spine under
+#: the back of a thick neck) the bone's normal turns sideways, and max's run let it 3.4 mm out
+#: (cosines 0.06-0.28); 0.4 mm with this. The mouth's inner wall beside the vertebrae, which a
+#: push regardless of facing buckled, faces them at cosines -0.2 to -0.7.
+BONE_PRESS_OUTSIDE_FACING = 0.0
 
 #: Segment -> the child whose twist about the segment's axis it spreads along its length (the
 #: forearm turns with the hand as the radius does in pronation; knee, hip and shoulder likewise).

@@ -251,6 +251,7 @@ def bone_press_requests(
     skin_mesh: wp.uint64,
     reach: float,
     min_facing: float,
+    outside_facing: float,
     testing: wp.array[wp.int32],
     push: wp.array[float],
     asking: wp.array[wp.int32],
@@ -260,12 +261,13 @@ def bone_press_requests(
     `reach`, m); where it lies closer by e, each vertex of the closest face asks to be pushed
     out by e (push (V,) keeps the largest ask: an atomic max, which does not depend on the
     order of the threads) and asking[i] = 1 (else 0: a second pass tests only those). Only
-    where the way out and the bone's normal agree (cosine >= `min_facing`) is that skin over
-    the bone: in a crease the closest skin can be the other side's (the belly's over the
-    thigh's bone). A point outside the skin whose closest skin faces away asks for no push
-    but asking[i] = 1, so that the second pass looks again once the skin round it has been
-    pushed (a neck vertebra 7-17 mm into the mouth, whose nearest wall is edge-on to it: mary
-    walk 1.9 -> 1.4 mm beyond rest). The skin's triangles are larger than the bones' sharp
+    where the way out and the bone's normal agree (cosine >= `min_facing`, or >=
+    `outside_facing` for a point outside the skin, d < 0) is that skin over the bone: in a
+    crease the closest skin can be the other side's (the belly's over the thigh's bone). A
+    point outside the skin whose closest skin faces away asks for no push but asking[i] = 1,
+    so that the second pass looks again once the skin round it has been pushed (a neck
+    vertebra 7-17 mm into the mouth, whose nearest wall is edge-on to it: mary walk 1.9 -> 1.4
+    mm beyond rest). The skin's triangles are larger than the bones' sharp
     features (the trochanters, the edges of the shoulder blades), so the bone is tested
     against the skin's faces, not the skin's vertices against the bone."""
     i = wp.tid()
@@ -278,7 +280,8 @@ def bone_press_requests(
     d, out, face = depth_under_skin(b, skin_mesh, skin_normals, skin_faces, reach)
     e = clearance[i] - d
     if face >= 0 and e > 0.0:
-        if wp.dot(out, rot * bone_normals[i]) >= min_facing:
+        facing = wp.dot(out, rot * bone_normals[i])
+        if facing >= min_facing or (d < 0.0 and facing >= outside_facing):
             f = face * 3
             wp.atomic_max(push, skin_faces[f], e)
             wp.atomic_max(push, skin_faces[f + 1], e)

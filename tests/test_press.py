@@ -176,6 +176,7 @@ def bone_press(
     facing=0.3,
     reach=0.03,
     flip_normals=False,
+    outside_facing=0.0,
     testing=None,
 ):
     """Run the bone press once on `skin` (identity motion): the pushed skin (V, 3) and which
@@ -208,6 +209,7 @@ def bone_press(
             mesh.id,
             reach,
             facing,
+            outside_facing,
             arr(
                 np.ones(n, np.int32) if testing is None else np.asarray(testing, np.int32), wp.int32
             ),
@@ -226,7 +228,7 @@ def test_bone_press_pushes_the_skin_out_over_a_bone_that_comes_through():
     """A sphere of skin (10 cm), a bone point 5 mm outside it at the top and one deep inside:
     the faces over the first are pushed out until it is about its clearance (1 mm) inside;
     nothing else moves; a bone point facing away from the skin it is near (the other side of a
-    crease) pushes nothing."""
+    crease) pushes nothing; one whose normal is turned sideways pushes only once it is out."""
     from scenes.inside import signed_distance
 
     sphere = trimesh.creation.icosphere(subdivisions=4, radius=0.1)
@@ -250,6 +252,14 @@ def test_bone_press_pushes_the_skin_out_over_a_bone_that_comes_through():
     )
     np.testing.assert_allclose(away, sphere.vertices, atol=1e-7)
     np.testing.assert_array_equal(asked, [1, 0])
+    # Over a sharp feature the bone's normal turns sideways (cosine 0.15 with the way out):
+    # outside, the point still pushes; 0.5 mm inside, it neither pushes nor asks.
+    tilted = np.array([[np.sqrt(1.0 - 0.15**2), 0.0, 0.15]])
+    pushed, asked = bone_press(sphere.vertices, sphere.faces, top, tilted, 0.001)
+    assert asked[0] == 1 and -signed_distance(pushed, sphere.faces, top)[0] >= 0.0007
+    kept, asked = bone_press(sphere.vertices, sphere.faces, shallow, tilted, 0.001)
+    np.testing.assert_allclose(kept, sphere.vertices, atol=1e-7)
+    assert not asked.any()
     # a point left out of the pass (the second pass tests only those that asked) pushes nothing
     untested, asked = bone_press(sphere.vertices, sphere.faces, top, up, 0.001, testing=[0])
     np.testing.assert_allclose(untested, sphere.vertices, atol=1e-7)
