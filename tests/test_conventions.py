@@ -81,7 +81,9 @@ def test_no_human_rest_pose_in_the_file(skeleton):
     89 degrees off one): the most neutral frame is the rest. Every bone with a direction in the
     BVH follows it exactly; the pelvis, Spine1 and the hands (no length in the CMU skeleton)
     are off the T-pose-rest result by the actor's pose in that frame (measured 5.6 degrees
-    forward tilt for the pelvis, 7.3 for a hand)."""
+    forward tilt for the pelvis, 7.3 for a hand), and so is the neck, whose alignment lies
+    between the chest's and the head's (`sim.retarget.ALIGN_CHAINS`): the actor's neck bends
+    against his chest and head in that frame, 13.5 degrees at the upper neck."""
     original = read_bvh(WALK)
     studio = parse_bvh(
         convert_clip(original.slice(1), **(STYLES["studio"] | {"keep_first": False})),
@@ -96,7 +98,13 @@ def test_no_human_rest_pose_in_the_file(skeleton):
     a = retarget(original, skeleton)
     same = a.__class__(**_rows(a, list(range(1, original.n_frames, 4))))
     assert _bone_angles(same, b, skeleton, only=b.aligned).max() < 1e-3
-    assert _bone_angles(same, b, skeleton).max() < 8.0
+    child = np.flatnonzero(skeleton.parents >= 0)
+    parent = skeleton.parents[child]
+    has_length = np.linalg.norm(skeleton.heads[child] - skeleton.heads[parent], axis=1) > 1e-3
+    neck = np.isin(parent, b.chains[0])[has_length]  # the columns of `_bone_angles`
+    angles = _bone_angles(same, b, skeleton)
+    assert angles[:, ~neck].max() < 8.0
+    assert angles[:, neck].max() < 15.0
     assert not b.in_place
 
 
