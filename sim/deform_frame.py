@@ -14,7 +14,6 @@ from sim.deform_model import (
     BONE_PRESS_OUTSIDE_FACING,
     BONE_PRESS_REACH,
     PRESS_PLANES,
-    RAISED_WIDTH,
 )
 
 #: Weight of the neighbours' mean in each offset smoothing step (`SimParams.offset_smoothing`).
@@ -558,10 +557,6 @@ def _record_volume(model, data, p, current, target) -> tuple[list, object]:
                     data.region_volumes,
                     model.rest_region_volumes,
                     model.inv_denom,
-                    data.rot,
-                    model.seg_axes,
-                    model.raised_parent,
-                    RAISED_WIDTH,
                     float(p.volume_restore),
                 ],
                 outputs=[out],

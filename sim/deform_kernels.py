@@ -763,25 +763,6 @@ def region_volumes(
     volumes[j] = total / 3.0
 
 
-@wp.func
-def raised_share(
-    seg_rot: wp.array[wp.mat33],
-    seg_axes: wp.array[wp.vec3],
-    j: int,
-    parent: int,
-    width: float,
-):
-    """How far segment j is raised above its rest elevation in its parent's frame, as a share
-    in [0, 1]: smoothstep of (elevation now - elevation at rest) / width (radians), the
-    elevation being the angle of j's axis above the horizontal (Z up, the parent's frame at
-    rest being the world's)."""
-    a = seg_axes[j]
-    d = wp.transpose(seg_rot[parent]) * (seg_rot[j] * a)
-    rise = wp.asin(wp.clamp(d[2], -1.0, 1.0)) - wp.asin(wp.clamp(a[2], -1.0, 1.0))
-    t = wp.clamp(rise / width, 0.0, 1.0)
-    return t * t * (3.0 - 2.0 * t)
-
-
 @wp.kernel
 def restore_volume(
     x: wp.array[wp.vec3],
@@ -794,28 +775,18 @@ def restore_volume(
     volumes: wp.array[float],
     rest_volumes: wp.array[float],
     inv_denominators: wp.array[float],
-    seg_rot: wp.array[wp.mat33],
-    seg_axes: wp.array[wp.vec3],
-    raised_parent: wp.array[wp.int32],
-    raised_width: float,
     share: float,
     out: wp.array[wp.vec3],
 ):
     """Per vertex v: x + delta n, n the area-weighted normal of its faces and delta = share *
-    sum over the joint regions it belongs to of g_j w_vj (rest - current volume)_j / sum_u
-    w_uj^2 A_u: each region's volume deficit spread over it as a smooth normal offset. g_j = 1,
-    but for a region whose segment has a parent in raised_parent (J,) (-1: none): there g_j is
-    how far the segment is raised above its rest (`raised_share`, over raised_width radians)."""
+    sum over the joint regions it belongs to of w_vj (rest - current volume)_j / sum_u w_uj^2
+    A_u: each region's volume deficit spread over it as a smooth normal offset."""
     v = wp.tid()
     delta = float(0.0)
     k = vertex_region_offsets[v]
     while k < vertex_region_offsets[v + 1]:
         j = vertex_regions[k]
-        gate = float(1.0)
-        if raised_parent[j] >= 0:
-            gate = raised_share(seg_rot, seg_axes, j, raised_parent[j], raised_width)
-        deficit = (rest_volumes[j] - volumes[j]) * inv_denominators[j]
-        delta += gate * vertex_region_weights[k] * deficit
+        delta += vertex_region_weights[k] * (rest_volumes[j] - volumes[j]) * inv_denominators[j]
         k += 1
     p = x[v]
     if delta != 0.0:

@@ -30,16 +30,6 @@ VOLUME_JOINTS = tuple(
     for side in ("Left", "Right")
     for seg in ("Arm", "ForeArm", "Hand", "UpLeg", "Leg", "Foot")
 )
-#: Of those, the ones whose region gives back its lost volume only as the segment rises above
-#: its rest elevation in its parent's frame, fully RAISED_WIDTH (radians) above it
-#: (`sim.deform_kernels.raised_share`): the shoulders. Lowered from the A-pose rest, the arm
-#: closes the armpit, whose skin is then in contact with itself and the chest: the volume it
-#: loses there is squeezed out, not kept, and giving it back pushed the armpit's two sheets
-#: through each other (john walk: 498 self-intersecting pairs, LBS 407; 412 gated). Raised,
-#: the armpit's skin spans the shoulder's muscles and needs that volume (at 170 degrees of
-#: abduction, with 0.3 of it given back, a sliver of muscle showed in john's armpit).
-VOLUME_RAISED_JOINTS = ("LeftArm", "RightArm")
-RAISED_WIDTH = 0.52
 #: The segments whose muscle-anchored skin (largest LBS weight on one of these, anchored to a
 #: muscle part) takes `SimParams.leg_offset_smoothing` further smoothing steps.
 LEG_SMOOTHING_SEGMENTS = ("LeftUpLeg", "RightUpLeg", "LeftLeg", "RightLeg")
@@ -402,8 +392,7 @@ class DeformModel:
             relax_updates (vertex updates per frame); lbs_indices, lbs_weights (V w,), lbs_count
             (w), rest_skin (V,).
         Volume restoration: faces (3 F,), region, vert_region (CSR triples), vert_faces (CSR
-            pair), inv_denom (J,), rest_region_volumes (J,), raised_parent (J,) int32 (the
-            parent of a `VOLUME_RAISED_JOINTS` segment, else -1).
+            pair), inv_denom (J,), rest_region_volumes (J,).
         Muscle press: ring_cos, ring_sin (n_around,), press_vertices (N PRESS_PLANES,),
             neighbours (CSR pair), rest_nearest (N,) int32, rest_distance, clearance (N,).
         Bone clearance: bone_active (int32 skin vertices, or None when off), bone_points,
@@ -645,9 +634,6 @@ def _build_regions(model, fitted, params) -> None:
     ]
     inv_denom = np.where(denom > 0, 1.0 / np.maximum(denom, 1e-30), 0.0)
     model.inv_denom = _array(model, inv_denom, float)
-    parents = np.asarray(fitted.joint_parents, dtype=np.int32)
-    raised = np.isin(list(fitted.joint_names), VOLUME_RAISED_JOINTS)
-    model.raised_parent = _array(model, np.where(raised, parents, -1).astype(np.int32), wp.int32)
 
 
 def _build_press(model, fitted, params, n_around: int) -> None:

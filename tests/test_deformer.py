@@ -29,7 +29,7 @@ from scenes.errors import InputError
 from scenes.muscle_mesh import muscle_meshes
 from sim.app.bench_frame import bench_frame, lbs_skin
 from sim.baselines import axis_angle_matrix
-from sim.deform_kernels import raised_share, winding_above
+from sim.deform_kernels import winding_above
 from sim.deformer import Deformer, SimParams, forward_kinematics
 
 WALK = Path(__file__).resolve().parent.parent / "scenes" / "mocap" / "cmu_07_01_walk.bvh"
@@ -550,58 +550,3 @@ def test_volume_regions_are_the_limb_joints_only(model):
     assert set(np.unique(v_joints)) <= set(np.flatnonzero(mask))
     (all_offsets, _, _), _, _, _ = joint_regions(*args)
     assert np.diff(all_offsets)[names.index("Head")] > 100
-
-
-@wp.kernel
-def _raised_shares(
-    seg_rot: wp.array[wp.mat33],
-    seg_axes: wp.array[wp.vec3],
-    width: float,
-    out: wp.array[float],
-):
-    i = wp.tid()
-    out[i] = raised_share(seg_rot, seg_axes, 2 * i + 1, 2 * i, width)
-
-
-def test_the_shoulder_gives_back_volume_only_as_the_arm_rises():
-    """`raised_share` of an arm resting 45 degrees below the horizontal (the A-pose), width 30
-    degrees: lowered 20 degrees 0 (the armpit closes: no volume given back), raised 15 degrees
-    0.5, raised 40 degrees 1; raised 40 degrees by a chest bent forward 40 degrees with it, 0
-    (the elevation is the arm's in its parent's frame)."""
-    down = np.array([np.sqrt(0.5), 0.0, -np.sqrt(0.5)])
-
-    def raise_by(deg):  # about -y: turns +x towards +z
-        return axis_angle_matrix(np.array([0.0, -1.0, 0.0]), np.radians(deg))
-
-    pairs = [
-        (np.eye(3), raise_by(-20.0)),
-        (np.eye(3), raise_by(15.0)),
-        (np.eye(3), raise_by(40.0)),
-        (raise_by(40.0), raise_by(40.0)),
-    ]
-    rot = np.array([r for pair in pairs for r in pair], dtype=np.float32)
-    axes = np.tile(down, (len(rot), 1)).astype(np.float32)
-    out = wp.zeros(len(pairs), dtype=float, device="cpu")
-    wp.launch(
-        _raised_shares,
-        dim=len(pairs),
-        inputs=[
-            wp.array(rot, dtype=wp.mat33, device="cpu"),
-            wp.array(axes, dtype=wp.vec3, device="cpu"),
-            np.radians(30.0),
-        ],
-        outputs=[out],
-        device="cpu",
-    )
-    np.testing.assert_allclose(out.numpy(), [0.0, 0.5, 1.0, 0.0], atol=1e-5)
-
-
-def test_only_the_shoulders_are_gated_by_their_rise(deformer, model):
-    """The regions that give volume back only as their segment rises are the shoulders', each
-    measured in its parent's frame (`VOLUME_RAISED_JOINTS`)."""
-    names = list(model.joint_names)
-    raised = deformer.model.raised_parent.numpy()
-    gated = [names[j] for j in np.flatnonzero(raised >= 0)]
-    assert sorted(gated) == ["LeftArm", "RightArm"]
-    for j in np.flatnonzero(raised >= 0):
-        assert raised[j] == model.joint_parents[j]
