@@ -27,6 +27,14 @@ PUSH_SHARE = 0.5
 #: spread its pushes (john walk: sharp folds 0.57 % with 0.5, 0.56 % with none; max walk
 #: 0.85 / 0.84 %, self-intersecting pairs 690 / 677; the bones the same).
 PUSH_SHARE_AGAIN = 0.0
+#: Jacobi steps (rate 0.5) of smoothing of the skin's vertex normals along which the volume
+#: restoration pushes (`_record_volume`). In a crease (the armpit of a hanging arm) the two
+#: sides' own normals face each other, and pushing along them drove the sides through each
+#: other; smoothed, both turn out of the crease. john walk: 498 -> 470 self-intersecting pairs
+#: (LBS 407), sharp folds 0.40 -> 0.37 % (LBS 0.37 %); john run 722 -> 702, 0.72 -> 0.69 %
+#: (LBS 657, 0.71 %); 12 steps 463 and 698 pairs, but the elbow's volume at 120 degrees, 0.934
+#: of rest with none, is 0.932 with 6.
+VOLUME_DIRECTION_STEPS = 6
 #: Moves per frame of each muscle surface point's nearest skin vertex (`press_tracked`).
 TRACK_STEPS = 8
 #: A muscle surface point whose tracked skin vertex is this much (m) further than at rest asks the
@@ -531,6 +539,46 @@ def _record_relax(model, data, p, target) -> tuple[list, object]:
     return relax, current
 
 
+def _launch_volume_directions(model, data, skin) -> list:
+    """Recorded launches of the volume restoration's directions over skin points `skin`: the
+    vertex normals into `data.volume_directions[0]`, then `VOLUME_DIRECTION_STEPS` Jacobi
+    smoothing steps between the two buffers (the result in [steps % 2])."""
+    import warp as wp
+
+    from sim.deform_kernels import smooth_offsets
+    from sim.press_kernels import vertex_normals
+
+    buffers = data.volume_directions
+    launches = [
+        wp.launch(
+            vertex_normals,
+            dim=model.n_vertices,
+            inputs=[skin, model.faces, *model.vert_faces],
+            outputs=[buffers[0]],
+            device=model.device,
+            record_cmd=True,
+        )
+    ]
+    for k in range(VOLUME_DIRECTION_STEPS):
+        launches.append(
+            wp.launch(
+                smooth_offsets,
+                dim=model.n_vertices,
+                inputs=[
+                    model.all_vertices,
+                    buffers[k % 2],
+                    model.adjacency_offsets,
+                    model.adjacency,
+                    OFFSET_SMOOTHING_RATE,
+                ],
+                outputs=[buffers[1 - k % 2]],
+                device=model.device,
+                record_cmd=True,
+            )
+        )
+    return launches
+
+
 def _record_volume(model, data, p, current, target) -> tuple[list, object]:
     """The volume restoration of the relaxed skin `current` (none when off); returns the
     launches and the buffer that holds the skin after it."""
@@ -542,6 +590,8 @@ def _record_volume(model, data, p, current, target) -> tuple[list, object]:
     volume = []
     if p.volume_restore > 0.0:
         volume = launch_region_volumes(model, data, current, record=True)
+        volume += _launch_volume_directions(model, data, current)
+        directions = data.volume_directions[VOLUME_DIRECTION_STEPS % 2]
         out = (
             data.relax_buffers[p.iterations % 2] if current is not target else data.relax_buffers[0]
         )
@@ -551,8 +601,7 @@ def _record_volume(model, data, p, current, target) -> tuple[list, object]:
                 dim=model.n_vertices,
                 inputs=[
                     current,
-                    data.area_vectors,
-                    *model.vert_faces,
+                    directions,
                     *model.vert_region,
                     data.region_volumes,
                     model.rest_region_volumes,

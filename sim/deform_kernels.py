@@ -766,9 +766,7 @@ def region_volumes(
 @wp.kernel
 def restore_volume(
     x: wp.array[wp.vec3],
-    area_vectors: wp.array[wp.vec3],
-    vertex_face_offsets: wp.array[wp.int32],
-    vertex_faces: wp.array[wp.int32],
+    directions: wp.array[wp.vec3],
     vertex_region_offsets: wp.array[wp.int32],
     vertex_regions: wp.array[wp.int32],
     vertex_region_weights: wp.array[float],
@@ -778,9 +776,10 @@ def restore_volume(
     share: float,
     out: wp.array[wp.vec3],
 ):
-    """Per vertex v: x + delta n, n the area-weighted normal of its faces and delta = share *
-    sum over the joint regions it belongs to of w_vj (rest - current volume)_j / sum_u w_uj^2
-    A_u: each region's volume deficit spread over it as a smooth normal offset."""
+    """Per vertex v: x + delta n, n its direction (V,) made unit (the skin's vertex normals,
+    smoothed: `sim.deform_frame.VOLUME_DIRECTION_STEPS`) and delta = share * sum over the joint
+    regions it belongs to of w_vj (rest - current volume)_j / sum_u w_uj^2 A_u: each region's
+    volume deficit spread over it as a smooth normal offset."""
     v = wp.tid()
     delta = float(0.0)
     k = vertex_region_offsets[v]
@@ -790,11 +789,7 @@ def restore_volume(
         k += 1
     p = x[v]
     if delta != 0.0:
-        n = wp.vec3(0.0, 0.0, 0.0)
-        k = vertex_face_offsets[v]
-        while k < vertex_face_offsets[v + 1]:
-            n += area_vectors[vertex_faces[k]]
-            k += 1
+        n = directions[v]
         p = p + (share * delta) * unit_or(n, n)
     out[v] = p
 

@@ -392,7 +392,8 @@ class DeformModel:
             relax_updates (vertex updates per frame); lbs_indices, lbs_weights (V w,), lbs_count
             (w), rest_skin (V,).
         Volume restoration: faces (3 F,), region, vert_region (CSR triples), vert_faces (CSR
-            pair), inv_denom (J,), rest_region_volumes (J,).
+            pair), inv_denom (J,), rest_region_volumes (J,), all_vertices (V,) int32 (the
+            smoothing of its directions runs over every vertex).
         Muscle press: ring_cos, ring_sin (n_around,), press_vertices (N PRESS_PLANES,),
             neighbours (CSR pair), rest_nearest (N,) int32, rest_distance, clearance (N,).
         Bone clearance: bone_active (int32 skin vertices, or None when off), bone_points,
@@ -634,6 +635,7 @@ def _build_regions(model, fitted, params) -> None:
     ]
     inv_denom = np.where(denom > 0, 1.0 / np.maximum(denom, 1e-30), 0.0)
     model.inv_denom = _array(model, inv_denom, float)
+    model.all_vertices = _array(model, np.arange(len(rest_skin), dtype=np.int32), wp.int32)
 
 
 def _build_press(model, fitted, params, n_around: int) -> None:

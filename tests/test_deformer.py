@@ -550,3 +550,38 @@ def test_volume_regions_are_the_limb_joints_only(model):
     assert set(np.unique(v_joints)) <= set(np.flatnonzero(mask))
     (all_offsets, _, _), _, _, _ = joint_regions(*args)
     assert np.diff(all_offsets)[names.index("Head")] > 100
+
+
+def test_restore_volume_pushes_along_the_given_directions():
+    """Each vertex moves along its own direction (made unit; the caller passes the smoothed
+    vertex normals) by share x its weighted share of the region's deficit: region 0 has lost 2
+    of its 3 units (inverse denominator 0.25), so with share 0.5 a vertex of weight 1 moves
+    0.25 and one of weight 0.5 moves 0.125; a vertex in no region stays."""
+    from sim.deform_kernels import restore_volume
+
+    def arr(values, dtype):
+        return wp.array(np.asarray(values), dtype=dtype, device="cpu")
+
+    x = arr([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [2.0, 0.0, 0.0]], wp.vec3)
+    directions = arr([[0.0, 0.0, 2.0], [0.0, 3.0, 0.0], [1.0, 0.0, 0.0]], wp.vec3)
+    out = wp.zeros(3, dtype=wp.vec3, device="cpu")
+    wp.launch(
+        restore_volume,
+        dim=3,
+        inputs=[
+            x,
+            directions,
+            arr([0, 1, 2, 2], wp.int32),
+            arr([0, 0], wp.int32),
+            arr([1.0, 0.5], float),
+            arr([1.0], float),
+            arr([3.0], float),
+            arr([0.25], float),
+            0.5,
+        ],
+        outputs=[out],
+        device="cpu",
+    )
+    np.testing.assert_allclose(
+        out.numpy(), [[0.0, 0.0, 0.25], [1.0, 0.125, 0.0], [2.0, 0.0, 0.0]], atol=1e-7
+    )
