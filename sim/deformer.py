@@ -31,7 +31,8 @@ Input of a frame: every segment's rigid motion from its rest pose, p_world = R_j
 6. volume restoration around the limb joints (`sim.deform_model.joint_regions`,
    `VOLUME_JOINTS`), beyond the paper: rigid pieces hinged at a joint centre lose volume inside
    the bend, so each joint region's deficit is given back as a smooth offset along the skin
-   normals;
+   normals, smoothed over six rings (`sim.deform_frame.VOLUME_DIRECTION_STEPS`: in a crease the
+   two sides' own normals face each other);
 7. the kneecap clearance again on the relaxed skin, then the bone press
    (`sim.press_kernels.bone_press_requests`): every bone vertex near the rest skin keeps the
    skin's closest face outside it by its rest depth (at most 1 mm), so no bone comes through
@@ -46,7 +47,7 @@ Why the muscle parts that span a joint are not anchored to and why the twist is 
 john at 120 degrees of flexion (material volume within 10 cm of the joint, as
 `tests/test_deformer.py` measures it) anchoring to them collapses the elbow and the knee as
 LBS does, and a 90 degree wrist twist without the spreading keeps 0.71 of the wrist's
-cross-section. The figures now: elbow 0.931, knee 1.088, wrist 1.009 (usd-core LBS 0.842,
+cross-section. The figures now: elbow 0.932, knee 1.102, wrist 1.049 (usd-core LBS 0.842,
 0.785, 0.522). The wrap sites keep the muscles themselves from cutting through bent joints.
 """
 
