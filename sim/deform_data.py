@@ -31,13 +31,15 @@ class DeformData:
             smoothing and the relaxation's targets; relax_buffers (two, V) the Jacobi iterates.
         centroids, area_vectors (F,), region_volumes (J,), volume_directions (two, V): the
             volume restoration.
-        skin_normals (V,), muscle_points (N,): the muscle press; bone_push (V,) the bone
+        skin_normals (V,), face_crosses (F,) their triangles' cross products, muscle_points
+            (N,): the muscle press; bone_push (V,) the bone
             press's pushes (m, zero between frames).
         skin_mesh: the `wp.Mesh` over the final skin buffer the press queries (set when the
             frame is recorded with the press on, else None).
         History: previous, before (V,) the last two skin results and predicted (V,) the
             inertial prediction, has_history whether previous / before hold frames; nearest
-            (N,) int32 each muscle surface point's tracked skin vertex.
+            (N,) int32 each muscle surface point's tracked skin vertex, press_nearest each bone
+            press point's (None without the bone press).
     """
 
     def __init__(self, model):
@@ -88,11 +90,14 @@ class DeformData:
         self.volume_directions = [zeros(v, wp.vec3) for _ in range(2)]
         self.muscle_points = empty(model.n_muscle_points, wp.vec3)
         self.skin_normals = empty(v, wp.vec3)
+        self.face_crosses = empty(model.n_faces, wp.vec3)
         self.bone_push = zeros(v, float)
         self.bone_spread = zeros(v, float)
         n_press = 0 if model.press_points is None else len(model.press_points)
         self.press_asked = zeros(n_press, wp.int32)
         self.press_asked_again = zeros(n_press, wp.int32)
+        self._press_rest_nearest = None if n_press == 0 else model.press_rest_nearest
+        self.press_nearest = None if n_press == 0 else wp.clone(model.press_rest_nearest)
         self.anchored = empty(v, wp.vec3)
         self.relax_buffers = [empty(v, wp.vec3) for _ in range(2)]
         self.previous = empty(v, wp.vec3)
@@ -118,8 +123,10 @@ class DeformData:
 
     def reset(self) -> None:
         """Forget the previous frames: the next step has no inertia from the past, and the
-        muscle press tracks the skin from where it was at rest."""
+        muscle and bone presses track the skin from where it was at rest."""
         import warp as wp
 
         self.has_history = False
         wp.copy(self.nearest, self._rest_nearest)
+        if self.press_nearest is not None:
+            wp.copy(self.press_nearest, self._press_rest_nearest)

@@ -45,6 +45,13 @@ TRACK_SLACK = 0.005
 #: it took john's sit from 14 mm of muscle out at the crotch to 5.6 mm; with that check the
 #: deep poses measure the same without it (john's sit 0 mm either way).
 TRACK_NEAR = 0.015
+#: A bone press point whose tracked skin (`sim.press_kernels.bone_press_tracked`) is inside and
+#: at least BONE_TRACK_NEAR (m) from it (the clearance, 1 mm, and a margin for nearer skin off
+#: the tracked vertex's triangles), and no more than BONE_TRACK_SLACK (m) further than at
+#: rest, asks the skin's BVH nothing. john, bench poses: 1 in 30 of the 14,172 points asks it
+#: (a 5 mm slack: 1 in 9); the stage's requests 40 -> 9 ms a frame.
+BONE_TRACK_NEAR = 0.0025
+BONE_TRACK_SLACK = 0.01
 #: Newton steps of the volume-keeping bulge factor (`sim.deform_kernels.bulge_factors`).
 BULGE_NEWTON_STEPS = 4
 
@@ -192,6 +199,33 @@ def launch_bone_clearance(model, data, skin, record: bool = False) -> list:
     ]
 
 
+def launch_vertex_normals(model, data, skin, normals, record: bool = False) -> list:
+    """The unit vertex normals of skin points `skin` into `normals` (V,): each triangle's cross
+    product (`face_cross`, into `data.face_crosses`), then their sums per vertex."""
+    import warp as wp
+
+    from sim.press_kernels import face_cross, vertex_normals
+
+    return [
+        wp.launch(
+            face_cross,
+            dim=model.n_faces,
+            inputs=[skin, model.faces],
+            outputs=[data.face_crosses],
+            device=model.device,
+            record_cmd=record,
+        ),
+        wp.launch(
+            vertex_normals,
+            dim=model.n_vertices,
+            inputs=[data.face_crosses, *model.vert_faces],
+            outputs=[normals],
+            device=model.device,
+            record_cmd=record,
+        ),
+    ]
+
+
 def skin_mesh_over(model, data, skin) -> None:
     """Build `data.skin_mesh` over the skin buffer `skin` (once). Its points are that buffer,
     refitted before the stages that query it (`Deformer.step`); the tree is built over the
@@ -213,45 +247,61 @@ def launch_bone_press(model, data, skin, again: bool = False, record: bool = Fal
     arms overhead: the arm bone 2.5 mm out after one pass, none after two)."""
     import warp as wp
 
-    from sim.press_kernels import apply_push, bone_press_requests, spread_push, vertex_normals
+    from sim.press_kernels import (
+        apply_push,
+        bone_press_requests,
+        bone_press_tracked,
+        spread_push,
+    )
 
     if model.press_points is None:
         return []
     skin_mesh_over(model, data, skin)
-    testing, asking = (
-        (data.press_asked, data.press_asked_again) if again else (model.press_all, data.press_asked)
-    )
-    return [
-        wp.launch(
-            vertex_normals,
-            dim=model.n_vertices,
-            inputs=[skin, model.faces, *model.vert_faces],
-            outputs=[data.skin_normals],
-            device=model.device,
-            record_cmd=record,
-        ),
-        wp.launch(
+    facing = [BONE_PRESS_REACH, BONE_PRESS_FACING, BONE_PRESS_OUTSIDE_FACING]
+    moved = [model.press_points, model.press_point_normals, model.press_point_segments]
+    moved += [data.rot, data.trans, model.press_point_clearance]
+    if again:
+        requests = wp.launch(
             bone_press_requests,
             dim=len(model.press_points),
             inputs=[
-                model.press_points,
-                model.press_point_normals,
-                model.press_point_segments,
-                data.rot,
-                data.trans,
-                model.press_point_clearance,
+                *moved,
                 data.skin_normals,
                 model.faces,
                 data.skin_mesh.id,
-                BONE_PRESS_REACH,
-                BONE_PRESS_FACING,
-                BONE_PRESS_OUTSIDE_FACING,
-                testing,
+                *facing,
+                data.press_asked,
             ],
-            outputs=[data.bone_push, asking],
+            outputs=[data.bone_push, data.press_asked_again],
             device=model.device,
             record_cmd=record,
-        ),
+        )
+    else:
+        requests = wp.launch(
+            bone_press_tracked,
+            dim=len(model.press_points),
+            inputs=[
+                *moved,
+                model.press_point_rest_depth,
+                skin,
+                data.skin_normals,
+                model.faces,
+                *model.neighbours,
+                *model.vert_faces,
+                data.skin_mesh.id,
+                *facing,
+                BONE_TRACK_NEAR,
+                BONE_TRACK_SLACK,
+                TRACK_STEPS,
+                data.press_nearest,
+            ],
+            outputs=[data.bone_push, data.press_asked],
+            device=model.device,
+            record_cmd=record,
+        )
+    return [
+        *launch_vertex_normals(model, data, skin, data.skin_normals, record),
+        requests,
         wp.launch(
             spread_push,
             dim=model.n_vertices,
@@ -281,16 +331,9 @@ def launch_muscle_surface(model, data, skin, press: bool, record: bool = False) 
     tracked press builds the skin's BVH over `skin`, copying the rest skin into it first)."""
     import warp as wp
 
-    from sim.press_kernels import muscle_surface, press_tracked, vertex_normals
+    from sim.press_kernels import muscle_surface, press_tracked
 
-    normals = wp.launch(
-        vertex_normals,
-        dim=model.n_vertices,
-        inputs=[skin, model.faces, *model.vert_faces],
-        outputs=[data.skin_normals],
-        device=model.device,
-        record_cmd=record,
-    )
+    normals = launch_vertex_normals(model, data, skin, data.skin_normals, record)
     surface = wp.launch(
         muscle_surface,
         dim=len(data.muscle_points),
@@ -315,7 +358,7 @@ def launch_muscle_surface(model, data, skin, press: bool, record: bool = False) 
         record_cmd=record,
     )
     if not press:
-        return [normals, surface]
+        return [*normals, surface]
     skin_mesh_over(model, data, skin)
     tracked = wp.launch(
         press_tracked,
@@ -339,7 +382,7 @@ def launch_muscle_surface(model, data, skin, press: bool, record: bool = False) 
         device=model.device,
         record_cmd=record,
     )
-    return [normals, surface, tracked]
+    return [*normals, surface, tracked]
 
 
 def _smoothing_step(model, data, vertices, source: int, rate: float):
@@ -539,10 +582,11 @@ def _record_relax(model, data, p, target) -> tuple[list, object]:
     return relax, current
 
 
-def _launch_volume_directions(model, data, skin) -> list:
-    """Recorded launches of the volume restoration's directions over skin points `skin`: the
-    vertex normals into `data.volume_directions[0]`, then `VOLUME_DIRECTION_STEPS` Jacobi
-    smoothing steps between the two buffers (the result in [steps % 2])."""
+def _launch_volume_directions(model, data) -> list:
+    """Recorded launches of the volume restoration's directions: the vertex normals of the
+    triangles' area vectors that `launch_region_volumes` left in `data.area_vectors` into
+    `data.volume_directions[0]`, then `VOLUME_DIRECTION_STEPS` Jacobi smoothing steps between
+    the two buffers (the result in [steps % 2])."""
     import warp as wp
 
     from sim.deform_kernels import smooth_offsets
@@ -553,7 +597,7 @@ def _launch_volume_directions(model, data, skin) -> list:
         wp.launch(
             vertex_normals,
             dim=model.n_vertices,
-            inputs=[skin, model.faces, *model.vert_faces],
+            inputs=[data.area_vectors, *model.vert_faces],
             outputs=[buffers[0]],
             device=model.device,
             record_cmd=True,
@@ -590,7 +634,7 @@ def _record_volume(model, data, p, current, target) -> tuple[list, object]:
     volume = []
     if p.volume_restore > 0.0:
         volume = launch_region_volumes(model, data, current, record=True)
-        volume += _launch_volume_directions(model, data, current)
+        volume += _launch_volume_directions(model, data)
         directions = data.volume_directions[VOLUME_DIRECTION_STEPS % 2]
         out = (
             data.relax_buffers[p.iterations % 2] if current is not target else data.relax_buffers[0]

@@ -399,7 +399,8 @@ class DeformModel:
         Bone clearance: bone_active (int32 skin vertices, or None when off), bone_points,
             bone_normals, bone_point_segments, bone_slots, bone_limit.
         Bone press: press_points (rest bone points, or None when off), press_point_normals,
-            press_point_segments, press_point_clearance.
+            press_point_segments, press_point_clearance, press_point_rest_depth (m),
+            press_rest_nearest (int32, the skin vertex nearest to each at rest).
         build: `build_key` of the options it was built with; setup_seconds: {"anchors",
             "upload"} seconds.
     """
@@ -763,12 +764,13 @@ def _bone_surface(fitted, spacing: float):
 
 
 def _build_bone_press(model, fitted, params) -> None:
-    """Rest-time part of the bone press (`sim.press_kernels.bone_press_requests`): the points of
+    """Rest-time part of the bone press (`sim.press_kernels.bone_press_tracked`): the points of
     the bones' surfaces (`_bone_surface`) near the rest skin (`BONE_PRESS_DEPTH`), one per
     `BONE_PRESS_SPACING` cell of each bone (`BONE_PRESS_COARSE_SPACING` deeper than
     `BONE_PRESS_FINE_DEPTH`), their segments and clearances. press_points None: off
     (`bone_clearance` < 0)."""
     import warp as wp
+    from scipy.spatial import cKDTree
 
     from fitting.surface_samples import one_per_cell
     from sim.press_kernels import bone_depths
@@ -833,6 +835,9 @@ def _build_bone_press(model, fitted, params) -> None:
     model.press_point_segments = _array(model, segments[rows], wp.int32)
     clearance = np.minimum(depth[near], BONE_PRESS_CLEARANCE).astype(np.float32)
     model.press_point_clearance = _array(model, clearance, float)
+    model.press_point_rest_depth = _array(model, depth[near].astype(np.float32), float)
+    _, nearest = cKDTree(rest_skin).query(bones[rows])
+    model.press_rest_nearest = _array(model, nearest.astype(np.int32), wp.int32)
 
 
 def _measure_rest(model, fitted, params) -> None:

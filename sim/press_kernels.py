@@ -35,21 +35,30 @@ RAY_C = wp.constant(wp.vec3(*_UNIT_RAYS[2]))
 
 
 @wp.kernel
+def face_cross(skin: wp.array[wp.vec3], skin_faces: wp.array[wp.int32], crosses: wp.array[wp.vec3]):
+    """Per triangle f (corners skin_faces[3f:3f+3] = a, b, c): (b - a) x (c - a), twice its
+    area vector (m^2)."""
+    f = wp.tid()
+    a = skin[skin_faces[3 * f]]
+    crosses[f] = wp.cross(skin[skin_faces[3 * f + 1]] - a, skin[skin_faces[3 * f + 2]] - a)
+
+
+@wp.kernel
 def vertex_normals(
-    skin: wp.array[wp.vec3],
-    skin_faces: wp.array[wp.int32],
+    crosses: wp.array[wp.vec3],
     vertex_face_offsets: wp.array[wp.int32],
     vertex_faces: wp.array[wp.int32],
     normals: wp.array[wp.vec3],
 ):
-    """Per skin vertex: the unit sum of its triangles' area vectors (zero where they cancel)."""
+    """Per skin vertex: the unit sum of its triangles' area vectors (`face_cross` or
+    `sim.deform_kernels.face_geometry`: any common scale; CSR vertex_face_offsets,
+    vertex_faces), zero where they cancel. Each triangle's cross product once rather than once
+    per corner: the normals, wanted four times a frame, cost half."""
     v = wp.tid()
     n = wp.vec3(0.0)
     k = vertex_face_offsets[v]
     while k < vertex_face_offsets[v + 1]:
-        f = vertex_faces[k]
-        a = skin[skin_faces[3 * f]]
-        n += wp.cross(skin[skin_faces[3 * f + 1]] - a, skin[skin_faces[3 * f + 2]] - a)
+        n += crosses[vertex_faces[k]]
         k += 1
     length = wp.length(n)
     if length > 0.0:
@@ -192,12 +201,12 @@ def depth_under_skin(
     skin_faces: wp.array[wp.int32],
     reach: float,
 ):
-    """(depth, outward, face): how far b lies inside the skin (m, negative outside): the
-    distance to the closest skin point c, signed by the skin's normal there (the vertex normals
-    interpolated, which do not depend on which of several equally near faces is found, as a
-    face's own normal would in a crease), that normal, and the closest face (-1: none within
-    `reach`). Half the cost of the pseudo-normal sign query; where that normal says outside,
-    `inside_by_rays` decides (a few points a frame)."""
+    """(depth, outward, face, closest): how far b lies inside the skin (m, negative outside):
+    the distance to the closest skin point c, signed by the skin's normal there (the vertex
+    normals interpolated, which do not depend on which of several equally near faces is found,
+    as a face's own normal would in a crease), that normal, the closest face (-1: none within
+    `reach`) and c. Half the cost of the pseudo-normal sign query; where that normal says
+    outside, `inside_by_rays` decides (a few points a frame)."""
     q = wp.mesh_query_point_no_sign(skin_mesh, b, reach)
     if q.result:
         f = q.face * 3
@@ -216,8 +225,8 @@ def depth_under_skin(
                 # the wrong way; rays settle whether b is really outside.
                 if not inside_by_rays(skin_mesh, b):
                     d = -d
-            return d, n, q.face
-    return 0.0, wp.vec3(0.0), -1
+            return d, n, q.face, c
+    return 0.0, wp.vec3(0.0), -1, b
 
 
 @wp.kernel
@@ -232,10 +241,52 @@ def bone_depths(
     """depth[i]: how far bone_points[i] lies inside the skin (`depth_under_skin`), NaN where no
     face lies within `reach` (m)."""
     i = wp.tid()
-    d, _out, f = depth_under_skin(bone_points[i], skin_mesh, skin_normals, skin_faces, reach)
+    d, _out, f, _c = depth_under_skin(bone_points[i], skin_mesh, skin_normals, skin_faces, reach)
     if f < 0:
         d = wp.nan
     depth[i] = d
+
+
+@wp.func
+def ask_push(
+    b: wp.vec3,
+    bone_normal: wp.vec3,
+    clearance: float,
+    skin_mesh: wp.uint64,
+    skin_normals: wp.array[wp.vec3],
+    skin_faces: wp.array[wp.int32],
+    reach: float,
+    min_facing: float,
+    outside_facing: float,
+    push: wp.array[float],
+):
+    """The bone press's ask of one moved bone point b (outward normal `bone_normal`): the skin
+    must lie at least `clearance` (m) outside it (`depth_under_skin`, within `reach`, m); where
+    it lies closer by e, each vertex of the closest face asks to be pushed out by e (push (V,)
+    keeps the largest ask: an atomic max, which does not depend on the order of the threads).
+    Only where the way out and the bone's normal agree (cosine >= `min_facing`, or >=
+    `outside_facing` for a point outside the skin, d < 0) is that skin over the bone: in a
+    crease the closest skin can be the other side's (the belly's over the thigh's bone).
+    Returns 1 where it asked, or where the point is outside the skin but its closest skin faces
+    away (a second pass looks again once the skin round it has been pushed: a neck vertebra
+    7-17 mm into the mouth, whose nearest wall is edge-on to it: mary walk 1.9 -> 1.4 mm beyond
+    rest), else 0. The skin's triangles are larger than the bones' sharp features (the
+    trochanters, the edges of the shoulder blades), so the bone is tested against the skin's
+    faces, not the skin's vertices against the bone."""
+    d, out, face, _c = depth_under_skin(b, skin_mesh, skin_normals, skin_faces, reach)
+    e = clearance - d
+    asked = int(0)
+    if face >= 0 and e > 0.0:
+        facing = wp.dot(out, bone_normal)
+        if facing >= min_facing or (d < 0.0 and facing >= outside_facing):
+            f = face * 3
+            wp.atomic_max(push, skin_faces[f], e)
+            wp.atomic_max(push, skin_faces[f + 1], e)
+            wp.atomic_max(push, skin_faces[f + 2], e)
+            asked = 1
+        elif d < 0.0:
+            asked = 1
+    return asked
 
 
 @wp.kernel
@@ -257,19 +308,8 @@ def bone_press_requests(
     asking: wp.array[wp.int32],
 ):
     """Per bone point i with testing[i] != 0 (rest coordinates and outward normal, moved by its
-    segment): the skin must lie at least clearance[i] (m) outside it (`depth_under_skin`, within
-    `reach`, m); where it lies closer by e, each vertex of the closest face asks to be pushed
-    out by e (push (V,) keeps the largest ask: an atomic max, which does not depend on the
-    order of the threads) and asking[i] = 1 (else 0: a second pass tests only those). Only
-    where the way out and the bone's normal agree (cosine >= `min_facing`, or >=
-    `outside_facing` for a point outside the skin, d < 0) is that skin over the bone: in a
-    crease the closest skin can be the other side's (the belly's over the thigh's bone). A
-    point outside the skin whose closest skin faces away asks for no push but asking[i] = 1,
-    so that the second pass looks again once the skin round it has been pushed (a neck
-    vertebra 7-17 mm into the mouth, whose nearest wall is edge-on to it: mary walk 1.9 -> 1.4
-    mm beyond rest). The skin's triangles are larger than the bones' sharp
-    features (the trochanters, the edges of the shoulder blades), so the bone is tested
-    against the skin's faces, not the skin's vertices against the bone."""
+    segment): its `ask_push` against the skin's BVH, asking[i] the result (0 where not tested:
+    the second pass tests only the points that asked in the first)."""
     i = wp.tid()
     asking[i] = 0
     if testing[i] == 0:
@@ -277,18 +317,168 @@ def bone_press_requests(
     s = bone_point_segments[i]
     rot = seg_rot[s]
     b = rot * bone_points[i] + seg_trans[s]
-    d, out, face = depth_under_skin(b, skin_mesh, skin_normals, skin_faces, reach)
-    e = clearance[i] - d
-    if face >= 0 and e > 0.0:
-        facing = wp.dot(out, rot * bone_normals[i])
-        if facing >= min_facing or (d < 0.0 and facing >= outside_facing):
-            f = face * 3
-            wp.atomic_max(push, skin_faces[f], e)
-            wp.atomic_max(push, skin_faces[f + 1], e)
-            wp.atomic_max(push, skin_faces[f + 2], e)
-            asking[i] = 1
-        elif d < 0.0:
-            asking[i] = 1
+    asking[i] = ask_push(
+        b,
+        rot * bone_normals[i],
+        clearance[i],
+        skin_mesh,
+        skin_normals,
+        skin_faces,
+        reach,
+        min_facing,
+        outside_facing,
+        push,
+    )
+
+
+@wp.func
+def walk_to_nearest(
+    x: wp.vec3,
+    v: int,
+    skin: wp.array[wp.vec3],
+    neighbour_offsets: wp.array[wp.int32],
+    neighbours: wp.array[wp.int32],
+    steps: int,
+):
+    """The skin vertex reached from vertex v by at most `steps` moves over the vertex graph
+    (CSR neighbour_offsets, neighbours) towards x, each to the nearest neighbour while that is
+    nearer to x than the vertex it stands on."""
+    best = wp.length_sq(x - skin[v])
+    step = int(0)
+    while step < steps:
+        moved = v
+        k = neighbour_offsets[v]
+        while k < neighbour_offsets[v + 1]:
+            u = neighbours[k]
+            d = wp.length_sq(x - skin[u])
+            if d < best:
+                best = d
+                moved = u
+            k += 1
+        if moved == v:
+            step = steps
+        else:
+            v = moved
+            step += 1
+    return v
+
+
+@wp.func
+def closest_on_triangle(p: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp.vec3):
+    """The barycentric weights (of a, b, c) of the point of triangle abc closest to p (the
+    Voronoi-region walk of Ericson, Real-Time Collision Detection, 5.1.5)."""
+    ab = b - a
+    ac = c - a
+    ap = p - a
+    d1 = wp.dot(ab, ap)
+    d2 = wp.dot(ac, ap)
+    if d1 <= 0.0 and d2 <= 0.0:
+        return wp.vec3(1.0, 0.0, 0.0)
+    bp = p - b
+    d3 = wp.dot(ab, bp)
+    d4 = wp.dot(ac, bp)
+    if d3 >= 0.0 and d4 <= d3:
+        return wp.vec3(0.0, 1.0, 0.0)
+    vc = d1 * d4 - d3 * d2
+    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
+        t = d1 / (d1 - d3)
+        return wp.vec3(1.0 - t, t, 0.0)
+    cp = p - c
+    d5 = wp.dot(ab, cp)
+    d6 = wp.dot(ac, cp)
+    if d6 >= 0.0 and d5 <= d6:
+        return wp.vec3(0.0, 0.0, 1.0)
+    vb = d5 * d2 - d1 * d6
+    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
+        t = d2 / (d2 - d6)
+        return wp.vec3(1.0 - t, 0.0, t)
+    va = d3 * d6 - d5 * d4
+    if va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
+        t = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        return wp.vec3(0.0, 1.0 - t, t)
+    total = va + vb + vc
+    if total <= 0.0:  # degenerate (zero-area) triangle: its nearest corner
+        return wp.vec3(1.0, 0.0, 0.0)
+    v = vb / total
+    w = vc / total
+    return wp.vec3(1.0 - v - w, v, w)
+
+
+@wp.kernel
+def bone_press_tracked(
+    bone_points: wp.array[wp.vec3],
+    bone_normals: wp.array[wp.vec3],
+    bone_point_segments: wp.array[wp.int32],
+    seg_rot: wp.array[wp.mat33],
+    seg_trans: wp.array[wp.vec3],
+    clearance: wp.array[float],
+    rest_depth: wp.array[float],
+    skin: wp.array[wp.vec3],
+    skin_normals: wp.array[wp.vec3],
+    skin_faces: wp.array[wp.int32],
+    neighbour_offsets: wp.array[wp.int32],
+    neighbours: wp.array[wp.int32],
+    vertex_face_offsets: wp.array[wp.int32],
+    vertex_faces: wp.array[wp.int32],
+    skin_mesh: wp.uint64,
+    reach: float,
+    min_facing: float,
+    outside_facing: float,
+    near: float,
+    slack: float,
+    steps: int,
+    nearest: wp.array[wp.int32],
+    push: wp.array[float],
+    asking: wp.array[wp.int32],
+):
+    """The first pass of the bone press (`ask_push` per bone point i, skin in metres), with
+    the skin over each point tracked from frame to frame so that the BVH is asked only where a
+    push may be due. nearest[i] (in place) walks the skin's vertex graph towards the moved point
+    b (`walk_to_nearest`); the closest point of that vertex's triangles gives a distance t and,
+    by the interpolated vertex normals there, a side. Where b is inside by that side, t >=
+    `near` (m: the clearance and a margin for nearer skin off the vertex's triangles) and t is
+    no more than `slack` (m) beyond rest_depth[i] (further: the walk may have stopped in a
+    fold), the point's own skin is clear of it and it asks nothing (asking[i] = 0); elsewhere
+    `ask_push` decides, as in `bone_press_requests`. Each thread writes its own nearest[i]."""
+    i = wp.tid()
+    asking[i] = 0
+    s = bone_point_segments[i]
+    rot = seg_rot[s]
+    b = rot * bone_points[i] + seg_trans[s]
+    v = walk_to_nearest(b, nearest[i], skin, neighbour_offsets, neighbours, steps)
+    nearest[i] = v
+    best = float(1.0e30)
+    side = float(0.0)
+    k = vertex_face_offsets[v]
+    while k < vertex_face_offsets[v + 1]:
+        f = 3 * vertex_faces[k]
+        ia = skin_faces[f]
+        ib = skin_faces[f + 1]
+        ic = skin_faces[f + 2]
+        w = closest_on_triangle(b, skin[ia], skin[ib], skin[ic])
+        c = w[0] * skin[ia] + w[1] * skin[ib] + w[2] * skin[ic]
+        distance = wp.length_sq(c - b)
+        if distance < best:
+            best = distance
+            side = wp.dot(
+                c - b, w[0] * skin_normals[ia] + w[1] * skin_normals[ib] + w[2] * skin_normals[ic]
+            )
+        k += 1
+    t = wp.sqrt(best)
+    if side > 0.0 and t >= near and t <= rest_depth[i] + slack:
+        return
+    asking[i] = ask_push(
+        b,
+        rot * bone_normals[i],
+        clearance[i],
+        skin_mesh,
+        skin_normals,
+        skin_faces,
+        reach,
+        min_facing,
+        outside_facing,
+        push,
+    )
 
 
 @wp.kernel
@@ -357,8 +547,8 @@ def press_tracked(
        from the skin at rest (rest_distance[i]), or the point is less than `near` (m) under
        its tangent plane and one of its triangles is turned against its normal, the walk may
        be caught in a fold: the skin's BVH (`skin_mesh`, refitted this frame) gives the
-       closest skin point instead, its nearest corner becomes the vertex, and a point outside
-       the skin there (sign of the query) is put clearance[i] under that closest point along
+       closest skin point instead (`depth_under_skin`), its nearest corner becomes the vertex,
+       and a point outside the skin there is put clearance[i] under that closest point along
        its triangle's normal.
     3. The point is taken below the tangent planes of the vertex, of its neighbours and of its
        triangles by clearance[i], one after the other as in `muscle_surface`, skipping the
@@ -385,22 +575,8 @@ def press_tracked(
                 best = d
                 v = u
         q += 1
-    step = int(0)
-    while step < steps:
-        moved = v
-        k = neighbour_offsets[v]
-        while k < neighbour_offsets[v + 1]:
-            u = neighbours[k]
-            d = wp.length_sq(x - skin[u])
-            if d < best:
-                best = d
-                moved = u
-            k += 1
-        if moved == v:
-            step = steps
-        else:
-            v = moved
-            step += 1
+    v = walk_to_nearest(x, v, skin, neighbour_offsets, neighbours, steps)
+    best = wp.length_sq(x - skin[v])
     c = clearance[i]
     reach = wp.sqrt(best)
     # A walk that ends in a fold (a triangle of its vertex turned against the vertex's normal,
@@ -421,17 +597,17 @@ def press_tracked(
                 folded = True
             k += 1
     if reach > rest_distance[i] + slack or folded:
-        hit = wp.mesh_query_point(skin_mesh, x, reach + slack)
-        if hit.result:
-            f = hit.face
-            closest = wp.mesh_eval_position(skin_mesh, f, hit.u, hit.v)
+        depth, _out, f, closest = depth_under_skin(
+            x, skin_mesh, skin_normals, skin_faces, reach + slack
+        )
+        if f >= 0:
             for corner in range(3):
                 u = skin_faces[3 * f + corner]
                 d = wp.length_sq(x - skin[u])
                 if corner == 0 or d < best:
                     best = d
                     v = u
-            if hit.sign > 0.0:
+            if depth < 0.0:
                 a = skin[skin_faces[3 * f]]
                 normal = wp.cross(skin[skin_faces[3 * f + 1]] - a, skin[skin_faces[3 * f + 2]] - a)
                 if wp.length(normal) > 0.0:

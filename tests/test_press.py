@@ -19,7 +19,7 @@ def _skin_on_device(skin, faces):
     import warp as wp
 
     from sim.deform_model import csr
-    from sim.press_kernels import vertex_normals
+    from sim.press_kernels import face_cross, vertex_normals
 
     skin32 = _arr(np.asarray(skin, np.float32), wp.vec3)
     flat = _arr(np.asarray(faces, np.int32).ravel(), wp.int32)
@@ -28,10 +28,12 @@ def _skin_on_device(skin, faces):
     offsets, face_ids, _ = csr(corners, rows, np.zeros(len(rows)), len(skin))
     face_offsets, vertex_faces = _arr(offsets, wp.int32), _arr(face_ids, wp.int32)
     normals = wp.empty(len(skin), dtype=wp.vec3, device="cpu")
+    crosses = wp.empty(len(faces), dtype=wp.vec3, device="cpu")
+    wp.launch(face_cross, len(faces), inputs=[skin32, flat], outputs=[crosses], device="cpu")
     wp.launch(
         vertex_normals,
         len(skin),
-        inputs=[skin32, flat, face_offsets, vertex_faces],
+        inputs=[crosses, face_offsets, vertex_faces],
         outputs=[normals],
         device="cpu",
     )
@@ -178,45 +180,69 @@ def bone_press(
     flip_normals=False,
     outside_facing=0.0,
     testing=None,
+    tracked=None,
 ):
     """Run the bone press once on `skin` (identity motion): the pushed skin (V, 3) and which
     bone points asked for a push (P,). With `flip_normals` the skin's vertex normals are turned
-    inward, as in a tight crease; `testing=` (P,): the points tested (default all)."""
+    inward, as in a tight crease; `testing=` (P,): the points tested (default all).
+    `tracked=` a dict of start (P,) vertices, rest_depth (P,), near, slack and steps: the first,
+    tracked pass (`bone_press_tracked`) instead, whose tracked vertices are then
+    tracked["nearest"]."""
     import warp as wp
 
-    from sim.press_kernels import apply_push, bone_press_requests
+    from sim.deform_model import vertex_neighbours
+    from sim.press_kernels import apply_push, bone_press_requests, bone_press_tracked
 
     arr = _arr
-    skin32, flat, _, _, skin_normals = _skin_on_device(skin, faces)
+    skin32, flat, face_offsets, vertex_faces, skin_normals = _skin_on_device(skin, faces)
     if flip_normals:
         skin_normals = arr(-skin_normals.numpy(), wp.vec3)
     mesh = wp.Mesh(points=skin32, indices=flat)
     push = wp.zeros(len(skin), dtype=float, device="cpu")
     n = len(points)
     asking = wp.zeros(n, dtype=wp.int32, device="cpu")
-    wp.launch(
-        bone_press_requests,
-        n,
-        inputs=[
-            arr(np.asarray(points, np.float32), wp.vec3),
-            arr(np.asarray(normals, np.float32), wp.vec3),
-            arr(np.zeros(n, np.int32), wp.int32),
-            arr(np.eye(3, dtype=np.float32)[None], wp.mat33),
-            arr(np.zeros((1, 3), np.float32), wp.vec3),
-            arr(np.full(n, clearance, np.float32), float),
+    moved = [
+        arr(np.asarray(points, np.float32), wp.vec3),
+        arr(np.asarray(normals, np.float32), wp.vec3),
+        arr(np.zeros(n, np.int32), wp.int32),
+        arr(np.eye(3, dtype=np.float32)[None], wp.mat33),
+        arr(np.zeros((1, 3), np.float32), wp.vec3),
+        arr(np.full(n, clearance, np.float32), float),
+    ]
+    if tracked is None:
+        kernel = bone_press_requests
+        inputs = [*moved, skin_normals, flat, mesh.id, reach, facing, outside_facing]
+        inputs.append(
+            arr(
+                np.ones(n, np.int32) if testing is None else np.asarray(testing, np.int32), wp.int32
+            )
+        )
+    else:
+        offsets, neighbours = vertex_neighbours(faces, len(skin))
+        nearest = arr(np.asarray(tracked["start"], np.int32), wp.int32)
+        kernel = bone_press_tracked
+        inputs = [
+            *moved,
+            arr(np.asarray(tracked["rest_depth"], np.float32), float),
+            skin32,
             skin_normals,
             flat,
+            arr(offsets, wp.int32),
+            arr(neighbours, wp.int32),
+            face_offsets,
+            vertex_faces,
             mesh.id,
             reach,
             facing,
             outside_facing,
-            arr(
-                np.ones(n, np.int32) if testing is None else np.asarray(testing, np.int32), wp.int32
-            ),
-        ],
-        outputs=[push, asking],
-        device="cpu",
-    )
+            tracked["near"],
+            tracked["slack"],
+            tracked["steps"],
+            nearest,
+        ]
+    wp.launch(kernel, n, inputs=inputs, outputs=[push, asking], device="cpu")
+    if tracked is not None:
+        tracked["nearest"] = nearest.numpy()
     wp.launch(
         apply_push, len(skin), inputs=[skin_normals, push], outputs=[push, skin32], device="cpu"
     )
@@ -276,6 +302,71 @@ def test_bone_press_asks_rays_where_the_skin_normal_says_the_bone_is_out():
         sphere.vertices, sphere.faces, inside, [[0.0, 0.0, -1.0]], 0.001, flip_normals=True
     )
     np.testing.assert_allclose(pushed, sphere.vertices, atol=1e-7)
+
+
+def test_closest_on_triangle_matches_trimesh():
+    """`closest_on_triangle`'s barycentric weights give the closest point of a triangle to a
+    point, in every Voronoi region (corners, edges, face; a degenerate triangle too), as
+    trimesh's closest point does."""
+    import warp as wp
+
+    from sim.press_kernels import closest_on_triangle
+
+    @wp.kernel
+    def closest(tri: wp.array[wp.vec3], points: wp.array[wp.vec3], out: wp.array[wp.vec3]):
+        i = wp.tid()
+        a, b, c = tri[3 * i], tri[3 * i + 1], tri[3 * i + 2]
+        w = closest_on_triangle(points[i], a, b, c)
+        out[i] = w[0] * a + w[1] * b + w[2] * c
+
+    rng = np.random.default_rng(3)
+    triangles = rng.normal(size=(2000, 3, 3))
+    triangles[0] = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [2.0, 0.0, 0.0]]  # zero area
+    points = 2.0 * rng.normal(size=(2000, 3))
+    out = wp.empty(len(points), dtype=wp.vec3, device="cpu")
+    wp.launch(
+        closest,
+        len(points),
+        inputs=[_arr(triangles.reshape(-1, 3), wp.vec3), _arr(points, wp.vec3)],
+        outputs=[out],
+        device="cpu",
+    )
+    ours = np.linalg.norm(out.numpy() - points, axis=1)
+    reference = np.linalg.norm(trimesh.triangles.closest_point(triangles, points) - points, axis=1)
+    np.testing.assert_allclose(ours[1:], reference[1:], atol=1e-5)
+    assert ours[0] >= reference[0] - 1e-6  # a corner of the degenerate one: no nearer
+
+
+def test_the_tracked_bone_press_pushes_as_the_bvh_pass_does():
+    """The tracked first pass (`bone_press_tracked`) on a sphere of skin (10 cm), each bone
+    point's walk starting a few rings from its skin: a point 5 mm outside, one 0.5 mm inside
+    (within its clearance) and one 2 cm deep push as `bone_press_requests` pushes, and each
+    walk ends at the vertex nearest its point. A walk that cannot reach its skin (no steps,
+    started on the far side) asks the BVH and pushes all the same."""
+    from scipy.spatial import cKDTree
+
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=0.1)
+    up = np.array([0.0, 0.0, 1.0])
+    points = np.array([[0.0, 0.0, 0.105], [0.0, 0.0, 0.0995], [0.0, 0.0, 0.08]])
+    normals = np.tile(up, (3, 1))
+    top = int(np.argmax(sphere.vertices[:, 2]))
+    ring = np.flatnonzero(np.abs(sphere.vertices[:, 2] - 0.092) < 0.004)[0]  # 3-4 rings down
+    rest_depth = [0.0, 0.0, 0.02]
+    expected, expected_asked = bone_press(sphere.vertices, sphere.faces, points, normals, 0.001)
+    assert expected_asked[0] == 1 and not np.allclose(expected, sphere.vertices)
+    tracked = dict(start=[ring] * 3, rest_depth=rest_depth, near=0.0025, slack=0.01, steps=8)
+    pushed, asked = bone_press(
+        sphere.vertices, sphere.faces, points, normals, 0.001, tracked=tracked
+    )
+    np.testing.assert_allclose(pushed, expected, atol=1e-7)
+    np.testing.assert_array_equal(asked, expected_asked)
+    np.testing.assert_array_equal(tracked["nearest"], cKDTree(sphere.vertices).query(points)[1])
+    assert tracked["nearest"][0] == top
+    bottom = int(np.argmin(sphere.vertices[:, 2]))
+    lost = dict(start=[bottom] * 3, rest_depth=rest_depth, near=0.0025, slack=0.01, steps=0)
+    pushed, asked = bone_press(sphere.vertices, sphere.faces, points, normals, 0.001, tracked=lost)
+    np.testing.assert_allclose(pushed, expected, atol=1e-7)
+    np.testing.assert_array_equal(asked, expected_asked)
 
 
 def test_spread_push_reaches_one_ring_further_at_half_height():
