@@ -368,6 +368,7 @@ def launch_muscle_surface(model, data, skin, press: bool, record: bool = False) 
             data.skin_normals,
             *model.neighbours,
             model.faces,
+            data.face_crosses,
             *model.vert_faces,
             model.press_vertices,
             model.clearance,

@@ -524,6 +524,7 @@ def press_tracked(
     neighbour_offsets: wp.array[wp.int32],
     neighbours: wp.array[wp.int32],
     skin_faces: wp.array[wp.int32],
+    crosses: wp.array[wp.vec3],
     vertex_face_offsets: wp.array[wp.int32],
     vertex_faces: wp.array[wp.int32],
     point_vertices: wp.array[wp.int32],
@@ -537,7 +538,8 @@ def press_tracked(
     nearest: wp.array[wp.int32],
     points: wp.array[wp.vec3],
 ):
-    """In place, per muscle surface point i (skin and points in metres):
+    """In place, per muscle surface point i (skin and points in metres; crosses (F,) the skin
+    triangles' `face_cross`, of the same skin):
 
     1. nearest[i], or the nearer of its rest-time plane vertices point_vertices[i K .. i K + K
        - 1] (K = n_planes, -1: unused), walks the skin's vertex graph (CSR neighbour_offsets,
@@ -586,14 +588,7 @@ def press_tracked(
     if wp.dot(x - skin[v], up) > -near:
         k = vertex_face_offsets[v]
         while k < vertex_face_offsets[v + 1]:
-            f = vertex_faces[k]
-            a = skin[skin_faces[3 * f]]
-            if (
-                wp.dot(
-                    wp.cross(skin[skin_faces[3 * f + 1]] - a, skin[skin_faces[3 * f + 2]] - a), up
-                )
-                < 0.0
-            ):
+            if wp.dot(crosses[vertex_faces[k]], up) < 0.0:
                 folded = True
             k += 1
     if reach > rest_distance[i] + slack or folded:
@@ -608,8 +603,7 @@ def press_tracked(
                     best = d
                     v = u
             if depth < 0.0:
-                a = skin[skin_faces[3 * f]]
-                normal = wp.cross(skin[skin_faces[3 * f + 1]] - a, skin[skin_faces[3 * f + 2]] - a)
+                normal = crosses[f]
                 if wp.length(normal) > 0.0:
                     x = closest - c * wp.normalize(normal)
     nearest[i] = v
@@ -636,7 +630,7 @@ def press_tracked(
     while k < vertex_face_offsets[v + 1]:
         f = vertex_faces[k]
         a = skin[skin_faces[3 * f]]
-        normal = wp.cross(skin[skin_faces[3 * f + 1]] - a, skin[skin_faces[3 * f + 2]] - a)
+        normal = crosses[f]
         length = wp.length(normal)
         if length > 0.0:
             normal = normal / length

@@ -13,9 +13,9 @@ def _arr(values, dtype):
 
 
 def _skin_on_device(skin, faces):
-    """The skin (V, 3) and its faces (F, 3) as Warp arrays, its vertex-to-face CSR pair and its
-    vertex normals (`sim.press_kernels.vertex_normals`): (points, flat faces, face offsets,
-    vertex faces, normals)."""
+    """The skin (V, 3) and its faces (F, 3) as Warp arrays, its vertex-to-face CSR pair, its
+    vertex normals (`sim.press_kernels.vertex_normals`) and its triangles' cross products:
+    (points, flat faces, face offsets, vertex faces, normals, crosses)."""
     import warp as wp
 
     from sim.deform_model import csr
@@ -37,7 +37,7 @@ def _skin_on_device(skin, faces):
         outputs=[normals],
         device="cpu",
     )
-    return skin32, flat, face_offsets, vertex_faces, normals
+    return skin32, flat, face_offsets, vertex_faces, normals, crosses
 
 
 def press(
@@ -50,7 +50,7 @@ def press(
     from sim.press_kernels import press_tracked
 
     arr = _arr
-    skin32, flat, face_offsets, vertex_faces, normals = _skin_on_device(skin, faces)
+    skin32, flat, face_offsets, vertex_faces, normals, crosses = _skin_on_device(skin, faces)
     offsets, neighbours = vertex_neighbours(faces, len(skin))
     mesh = wp.Mesh(points=skin32, indices=flat)
     n = len(points)
@@ -65,6 +65,7 @@ def press(
             arr(offsets, wp.int32),
             arr(neighbours, wp.int32),
             flat,
+            crosses,
             face_offsets,
             vertex_faces,
             arr(np.full(n, -1, np.int32), wp.int32),
@@ -194,7 +195,7 @@ def bone_press(
     from sim.press_kernels import apply_push, bone_press_requests, bone_press_tracked
 
     arr = _arr
-    skin32, flat, face_offsets, vertex_faces, skin_normals = _skin_on_device(skin, faces)
+    skin32, flat, face_offsets, vertex_faces, skin_normals, _ = _skin_on_device(skin, faces)
     if flip_normals:
         skin_normals = arr(-skin_normals.numpy(), wp.vec3)
     mesh = wp.Mesh(points=skin32, indices=flat)
