@@ -29,8 +29,8 @@ class DeformData:
             rect_c, rect_a, rect_b (M (S + 2),) the anchoring rectangles.
         anchored (V,) the anchored skin; skinned, offsets (two), target (V,) the offset
             smoothing and the relaxation's targets; relax_buffers (two, V) the Jacobi iterates.
-        centroids, area_vectors (F,), region_volumes (J,), volume_directions (two, V): the
-            volume restoration.
+        centroids, area_vectors (F,), region_volumes (J,), region_inv_denominators (J,),
+            crease_weights (V,), volume_directions (two, V): the volume restoration.
         skin_normals (V,), face_crosses (F,) their triangles' cross products, muscle_points
             (N,): the muscle press; bone_push (V,) the bone
             press's pushes (m, zero between frames).
@@ -87,6 +87,8 @@ class DeformData:
         self.centroids = empty(model.n_faces, wp.vec3)
         self.area_vectors = empty(model.n_faces, wp.vec3)
         self.region_volumes = zeros(j, float)
+        self.region_inv_denominators = zeros(j, float)
+        self.crease_weights = zeros(v, float)
         self.volume_directions = [zeros(v, wp.vec3) for _ in range(2)]
         self.muscle_points = empty(model.n_muscle_points, wp.vec3)
         self.skin_normals = empty(v, wp.vec3)

@@ -35,6 +35,21 @@ PUSH_SHARE_AGAIN = 0.0
 #: (LBS 657, 0.71 %); 12 steps 463 and 698 pairs, but the elbow's volume at 120 degrees, 0.934
 #: of rest with none, is 0.932 with 6.
 VOLUME_DIRECTION_STEPS = 6
+#: The volume restoration pushes each vertex by its share of its regions' deficits times the
+#: smoothstep of |n| from VOLUME_CREASE[0] to [1], n its smoothed normal
+#: (`sim.deform_kernels.crease_weights`), and spreads each deficit over the weights that
+#: leaves (`region_denominators`). In a crease the smoothed normals of the two sides cancel
+#: (the self-intersecting armpit of john's walk: |n| 0.65-0.72 at the median, 0.88 over the
+#: whole skin), and pushing there drove the arm's skin into the chest's. john walk: 470 -> 445
+#: self-intersecting pairs; arms overhead 1338 -> 1221 (mary 1071 -> 988). A narrower band,
+#: (0.5, 0.9): 447 and 1199, but max's sharp folds with the arms overhead 0.54 -> 0.82 %
+#: (0.65 with this one). Not spread over what is left, a steeper weight kept the elbow at 120
+#: degrees at 0.88 of
+#: its volume (0.93 wanted). (0, 0): every vertex its full share.
+VOLUME_CREASE = (0.3, 1.0)
+#: ... but no region's pushes grow by more than this factor (the elbow bent to 120 degrees
+#: needs 1.19; the raised arm's shoulder, mostly crease, would take 1.8-2.1).
+VOLUME_CREASE_GAIN = 1.25
 #: Moves per frame of each muscle surface point's nearest skin vertex (`press_tracked`).
 TRACK_STEPS = 8
 #: A muscle surface point whose tracked skin vertex is this much (m) further than at rest asks the
@@ -629,7 +644,7 @@ def _record_volume(model, data, p, current, target) -> tuple[list, object]:
     launches and the buffer that holds the skin after it."""
     import warp as wp
 
-    from sim.deform_kernels import restore_volume
+    from sim.deform_kernels import crease_weights, region_denominators, restore_volume
 
     dev = model.device
     volume = []
@@ -637,6 +652,26 @@ def _record_volume(model, data, p, current, target) -> tuple[list, object]:
         volume = launch_region_volumes(model, data, current, record=True)
         volume += _launch_volume_directions(model, data)
         directions = data.volume_directions[VOLUME_DIRECTION_STEPS % 2]
+        volume.append(
+            wp.launch(
+                crease_weights,
+                dim=model.n_vertices,
+                inputs=[directions, *VOLUME_CREASE],
+                outputs=[data.crease_weights],
+                device=dev,
+                record_cmd=True,
+            )
+        )
+        volume.append(
+            wp.launch(
+                region_denominators,
+                dim=model.n_joints,
+                inputs=[*model.region_vertices, data.crease_weights, VOLUME_CREASE_GAIN],
+                outputs=[data.region_inv_denominators],
+                device=dev,
+                record_cmd=True,
+            )
+        )
         out = (
             data.relax_buffers[p.iterations % 2] if current is not target else data.relax_buffers[0]
         )
@@ -647,10 +682,11 @@ def _record_volume(model, data, p, current, target) -> tuple[list, object]:
                 inputs=[
                     current,
                     directions,
+                    data.crease_weights,
                     *model.vert_region,
                     data.region_volumes,
                     model.rest_region_volumes,
-                    model.inv_denom,
+                    data.region_inv_denominators,
                     float(p.volume_restore),
                 ],
                 outputs=[out],

@@ -764,9 +764,54 @@ def region_volumes(
 
 
 @wp.kernel
+def crease_weights(
+    directions: wp.array[wp.vec3], low: float, high: float, weights: wp.array[float]
+):
+    """Per skin vertex: how much of its share of the volume deficit the restoration gives it,
+    the smoothstep of |n| from `low` (0) to `high` (1), n its smoothed unit normal (directions,
+    `sim.deform_frame.VOLUME_DIRECTION_STEPS`): the two sides' normals of a crease cancel as
+    they are smoothed. 1 everywhere for high <= 0."""
+    v = wp.tid()
+    weight = float(1.0)
+    if high > 0.0:
+        t = wp.clamp((wp.length(directions[v]) - low) / (high - low), 0.0, 1.0)
+        weight = t * t * (3.0 - 2.0 * t)
+    weights[v] = weight
+
+
+@wp.kernel
+def region_denominators(
+    region_vertex_offsets: wp.array[wp.int32],
+    region_vertices: wp.array[wp.int32],
+    region_weights: wp.array[float],
+    crease: wp.array[float],
+    max_gain: float,
+    inv_denominators: wp.array[float],
+):
+    """Per joint region j (CSR region_vertex_offsets, region_vertices, region_weights = w_uj^2
+    A_u, m^2): inv_denominators[j] = 1 / sum_u w_uj^2 A_u c_u, c_u the `crease_weights` of u,
+    but at most `max_gain` times 1 / sum_u w_uj^2 A_u (0 for a region with no weight): where
+    most of a region is crease its deficit is not all heaped on the little that is left."""
+    j = wp.tid()
+    total = float(0.0)
+    plain = float(0.0)
+    k = region_vertex_offsets[j]
+    while k < region_vertex_offsets[j + 1]:
+        total += region_weights[k] * crease[region_vertices[k]]
+        plain += region_weights[k]
+        k += 1
+    total = wp.max(total, plain / max_gain)
+    inv = float(0.0)
+    if total > 0.0:
+        inv = 1.0 / total
+    inv_denominators[j] = inv
+
+
+@wp.kernel
 def restore_volume(
     x: wp.array[wp.vec3],
     directions: wp.array[wp.vec3],
+    crease: wp.array[float],
     vertex_region_offsets: wp.array[wp.int32],
     vertex_regions: wp.array[wp.int32],
     vertex_region_weights: wp.array[float],
@@ -776,10 +821,12 @@ def restore_volume(
     share: float,
     out: wp.array[wp.vec3],
 ):
-    """Per vertex v: x + delta n, n its direction (V,) made unit (the skin's vertex normals,
-    smoothed: `sim.deform_frame.VOLUME_DIRECTION_STEPS`) and delta = share * sum over the joint
-    regions it belongs to of w_vj (rest - current volume)_j / sum_u w_uj^2 A_u: each region's
-    volume deficit spread over it as a smooth normal offset."""
+    """Per vertex v: x + c_v delta n, n its direction (V,) made unit (the skin's vertex normals,
+    smoothed: `sim.deform_frame.VOLUME_DIRECTION_STEPS`), c_v its `crease_weights` and delta =
+    share * sum over the joint regions it belongs to of w_vj (rest - current volume)_j /
+    sum_u w_uj^2 A_u c_u (`region_denominators`): each region's volume deficit spread over
+    it as a smooth normal offset, the less into a closed crease, where it would push the two
+    sides through each other."""
     v = wp.tid()
     delta = float(0.0)
     k = vertex_region_offsets[v]
@@ -790,7 +837,7 @@ def restore_volume(
     p = x[v]
     if delta != 0.0:
         n = directions[v]
-        p = p + (share * delta) * unit_or(n, n)
+        p = p + (share * delta * crease[v]) * unit_or(n, n)
     out[v] = p
 
 

@@ -176,6 +176,22 @@ def csr(rows: np.ndarray, cols: np.ndarray, values: np.ndarray, n_rows: int):
     )
 
 
+def vertex_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(V,) a third of the area of the faces around each vertex (m^2)."""
+    v, f = np.asarray(vertices, dtype=np.float64), np.asarray(faces, dtype=np.int64)
+    area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
+    return np.bincount(f.ravel(), np.repeat(area / 3.0, 3), minlength=len(v))
+
+
+def region_vertices(vertex_regions, vertices: np.ndarray, faces: np.ndarray, n_joints: int):
+    """The vertex CSR of `joint_regions` turned round: per joint region its vertices and their
+    w_vj^2 A_v (m^2, A_v of `vertex_areas`), as (offsets (J+1,), vertices, weights)."""
+    offsets, joints, weights = vertex_regions
+    rows = np.repeat(np.arange(len(offsets) - 1), np.diff(offsets))
+    area = vertex_areas(vertices, faces)[rows]
+    return csr(joints.astype(np.int64), rows, weights.astype(np.float64) ** 2 * area, n_joints)
+
+
 def joint_regions(
     vertices: np.ndarray,
     faces: np.ndarray,
@@ -206,8 +222,7 @@ def joint_regions(
     fw = w[f].mean(axis=1)  # (F, J)
     fi, fj = np.nonzero(fw)
     region_faces = csr(fj, fi, fw[fi, fj], j_count)
-    area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
-    v_area = np.bincount(f.ravel(), np.repeat(area / 3.0, 3), minlength=v_count)
+    v_area = vertex_areas(v, f)
     denom = (w**2 * v_area[:, None]).sum(axis=0)
     rows = f.ravel()
     cols = np.repeat(np.arange(len(f)), 3)
@@ -391,8 +406,8 @@ class DeformModel:
             (`leg_smoothing_set`), skips_rigid,
             relax_updates (vertex updates per frame); lbs_indices, lbs_weights (V w,), lbs_count
             (w), rest_skin (V,).
-        Volume restoration: faces (3 F,), region, vert_region (CSR triples), vert_faces (CSR
-            pair), inv_denom (J,), rest_region_volumes (J,), all_vertices (V,) int32 (the
+        Volume restoration: faces (3 F,), region, vert_region, region_vertices (CSR triples),
+            vert_faces (CSR pair), rest_region_volumes (J,), all_vertices (V,) int32 (the
             smoothing of its directions runs over every vertex).
         Muscle press: ring_cos, ring_sin (n_around,), press_vertices (N PRESS_PLANES,),
             neighbours (CSR pair), rest_nearest (N,) int32, rest_distance, clearance (N,).
@@ -611,7 +626,7 @@ def _build_regions(model, fitted, params) -> None:
 
     rest_skin = np.asarray(fitted.skin_vertices, dtype=np.float64)
     faces = np.asarray(fitted.skin_faces, dtype=np.int32)
-    regions, vert_regions, vert_faces, denom = joint_regions(
+    regions, vert_regions, vert_faces, _ = joint_regions(
         rest_skin,
         faces,
         np.asarray(fitted.joint_heads, dtype=np.float64),
@@ -634,8 +649,12 @@ def _build_regions(model, fitted, params) -> None:
         _array(model, vert_faces[0], wp.int32),
         _array(model, vert_faces[1], wp.int32),
     ]
-    inv_denom = np.where(denom > 0, 1.0 / np.maximum(denom, 1e-30), 0.0)
-    model.inv_denom = _array(model, inv_denom, float)
+    by_region = region_vertices(vert_regions, rest_skin, faces, len(fitted.joint_heads))
+    model.region_vertices = [
+        _array(model, by_region[0], wp.int32),
+        _array(model, by_region[1], wp.int32),
+        _array(model, by_region[2], float),
+    ]
     model.all_vertices = _array(model, np.arange(len(rest_skin), dtype=np.int32), wp.int32)
 
 

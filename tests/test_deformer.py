@@ -571,6 +571,7 @@ def test_restore_volume_pushes_along_the_given_directions():
         inputs=[
             x,
             directions,
+            arr([1.0, 1.0, 1.0], float),
             arr([0, 1, 2, 2], wp.int32),
             arr([0, 0], wp.int32),
             arr([1.0, 0.5], float),
@@ -585,3 +586,50 @@ def test_restore_volume_pushes_along_the_given_directions():
     np.testing.assert_allclose(
         out.numpy(), [[0.0, 0.0, 0.25], [1.0, 0.125, 0.0], [2.0, 0.0, 0.0]], atol=1e-7
     )
+
+
+def test_the_restoration_gives_a_crease_less_of_the_deficit_and_the_rest_more():
+    """Region 0 (three vertices of weight 1 and area 1, as w^2 A) has lost 2 units. Smoothed,
+    the normals of its first two vertices keep their length and the third's, in a crease, has
+    shrunk below the crease band's low end (`VOLUME_CREASE`): the third is not pushed and the
+    first two take the whole deficit, 1 each; with a normal shrunk to the band's middle (crease
+    weight 0.5) the deficit splits 0.8 / 0.8 / 0.4 (the weighted pushes sum back to the
+    deficit). With the band off (high <= 0) all three move 2 / 3. With the gain capped at 1.2
+    (the first case's is 1.5) the two move 2 / 3 x 1.2 = 0.8 each."""
+    from sim.deform_frame import VOLUME_CREASE
+    from sim.deform_kernels import crease_weights, region_denominators, restore_volume
+
+    def arr(values, dtype):
+        return wp.array(np.asarray(values), dtype=dtype, device="cpu")
+
+    low, high = VOLUME_CREASE
+    x = arr(np.zeros((3, 3)), wp.vec3)
+    up = np.array([0.0, 0.0, 1.0])
+    for third, expected, band, gain in (
+        (0.5 * low, [1.0, 1.0, 0.0], VOLUME_CREASE, 2.0),
+        (0.5 * (low + high), [0.8, 0.8, 0.4], VOLUME_CREASE, 2.0),
+        (0.5 * low, [2.0 / 3.0] * 3, (0.0, 0.0), 2.0),
+        (0.5 * low, [0.8, 0.8, 0.0], VOLUME_CREASE, 1.2),
+    ):
+        directions = arr(np.array([up, up, third * up]), wp.vec3)
+        crease = wp.zeros(3, dtype=float, device="cpu")
+        wp.launch(crease_weights, 3, inputs=[directions, *band], outputs=[crease], device="cpu")
+        inv = wp.zeros(1, dtype=float, device="cpu")
+        wp.launch(
+            region_denominators,
+            dim=1,
+            inputs=[arr([0, 3], wp.int32), arr([0, 1, 2], wp.int32), arr([1.0] * 3, float)]
+            + [crease, gain],
+            outputs=[inv],
+            device="cpu",
+        )
+        out = wp.zeros(3, dtype=wp.vec3, device="cpu")
+        wp.launch(
+            restore_volume,
+            dim=3,
+            inputs=[x, directions, crease, arr([0, 1, 2, 3], wp.int32), arr([0, 0, 0], wp.int32)]
+            + [arr([1.0] * 3, float), arr([1.0], float), arr([3.0], float), inv, 1.0],
+            outputs=[out],
+            device="cpu",
+        )
+        np.testing.assert_allclose(out.numpy()[:, 2], expected, atol=1e-6)
