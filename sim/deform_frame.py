@@ -44,8 +44,7 @@ VOLUME_DIRECTION_STEPS = 6
 #: self-intersecting pairs; arms overhead 1338 -> 1221 (mary 1071 -> 988). A narrower band,
 #: (0.5, 0.9): 447 and 1199, but max's sharp folds with the arms overhead 0.54 -> 0.82 %
 #: (0.65 with this one). Not spread over what is left, a steeper weight kept the elbow at 120
-#: degrees at 0.88 of
-#: its volume (0.93 wanted). (0, 0): every vertex its full share.
+#: degrees at 0.88 of its volume (0.93 wanted). (0, 0): every vertex its full share.
 VOLUME_CREASE = (0.3, 1.0)
 #: ... but no region's pushes grow by more than this factor (the elbow bent to 120 degrees
 #: needs 1.19; the raised arm's shoulder, mostly crease, would take 1.8-2.1).
