@@ -10,10 +10,11 @@ orientation is `scenes.skeleton.segment_rest_rotations` (local z along the bone)
 segment transform maps segment-local points to the world; bone vertices are stored as
 `R_rest^T (x_world_rest - head)`, so the rest transform puts them back where the fit left them.
 
-Muscle meshes: muscle m is `S * n_around + 2` points, `[origin, ring 0 .. ring S-1, insertion]`,
+Muscle meshes: muscle m is `R * n_around + 2` points, `[origin, ring 0 .. ring R-1, insertion]`,
 ring k point j = `c_k + cos(2 pi j / n) A0_k + sin(2 pi j / n) A1_k` with the closed,
-outward-wound faces of `scenes.muscle_mesh`. Origin and insertion are the muscle's first and
-last fitted sites.
+outward-wound faces of `scenes.muscle_mesh`; the R rings are the S slices and the rings
+`scenes.muscle_mesh.surface_rings` puts between them (R = `surface_ring_count(S)`). Origin and
+insertion are the muscle's first and last fitted sites.
 
 Colour palette (`displayColor`, linear RGB), fixed by muscle-group name `<side>_<region>`
 (`scenes.generic_model`): the region picks the hue below; `left_*` is that colour mixed 20 %
@@ -75,6 +76,7 @@ def muscle_points_from_slices(
     origins: np.ndarray | None,
     insertions: np.ndarray | None,
     n_around: int,
+    layout: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """All muscles' mesh points in the stage layout (module docstring), float32.
 
@@ -83,13 +85,22 @@ def muscle_points_from_slices(
         slice_axes: (M, S, 2, 3) ellipse axis vectors A0, A1 (lengths = semi-axes), metres.
         origins / insertions: (M, 3) end points, metres; None: the first / last slice centre.
         n_around: points per ring.
+        layout: the rings' `scenes.muscle_mesh.ring_layout` (StageStatic.muscle_ring_layout);
+            None: the layout of these slices (right for the rest shape).
 
     Returns:
-        (M * (S * n_around + 2), 3) float32 points; muscle m owns rows m P .. (m+1) P - 1,
-        P = S * n_around + 2. Computed in float32.
+        (M * P, 3) float32 points, P = `points_per_muscle(S, n_around)`; muscle m owns rows
+        m P .. (m+1) P - 1. Computed in float32.
     """
-    c = np.asarray(slice_centres, dtype=np.float32)
-    ax = np.asarray(slice_axes, dtype=np.float32)
+    from scenes.muscle_mesh import surface_rings
+
+    c, ax = surface_rings(
+        np.asarray(slice_centres, dtype=np.float32),
+        np.asarray(slice_axes, dtype=np.float32),
+        None if origins is None else np.asarray(origins, dtype=np.float32),
+        None if insertions is None else np.asarray(insertions, dtype=np.float32),
+        layout,
+    )
     m, s = c.shape[:2]
     th = 2.0 * np.pi * np.arange(n_around) / n_around
     cos, sin = np.cos(th).astype(np.float32), np.sin(th).astype(np.float32)
@@ -101,17 +112,36 @@ def muscle_points_from_slices(
     rings += a1 * sin
     rings += np.ascontiguousarray(c.transpose(2, 0, 1))[..., None]
     out = np.empty((m, s * n_around + 2, 3), dtype=np.float32)
-    out[:, 0] = c[:, 0] if origins is None else origins
+    out[:, 0] = np.asarray(slice_centres)[:, 0] if origins is None else origins
     out[:, 1:-1].reshape(m, s, n_around, 3)[...] = rings.transpose(1, 2, 3, 0)
-    out[:, -1] = c[:, -1] if insertions is None else insertions
+    out[:, -1] = np.asarray(slice_centres)[:, -1] if insertions is None else insertions
     return out.reshape(-1, 3)
 
 
-def muscle_faces(n_slices: int, n_around: int) -> np.ndarray:
-    """(2 S n_around, 3) int32 faces of one muscle mesh (indices into its own points)."""
-    from scenes.muscle_mesh import loft_faces
+def muscle_ring_layout(model) -> tuple[np.ndarray, np.ndarray]:
+    """`scenes.muscle_mesh.ring_layout` of a `FittedModel`'s rest muscles (origins and
+    insertions its first and last sites): (links, t), each (M, R)."""
+    from scenes.muscle_mesh import ring_layout
 
-    return loft_faces(n_slices, n_around)[0]
+    ends = np.asarray(model.site_offsets, dtype=np.int64)
+    sites = np.asarray(model.sites, dtype=np.float64)
+    centres = np.asarray(model.slice_centres, dtype=np.float64)
+    return ring_layout(centres, sites[ends[:-1]], sites[ends[1:] - 1])
+
+
+def points_per_muscle(n_slices: int, n_around: int) -> int:
+    """P = R n + 2 mesh points of a muscle of S slices (R = `surface_ring_count(S)` rings)."""
+    from scenes.muscle_mesh import surface_ring_count
+
+    return surface_ring_count(n_slices) * n_around + 2
+
+
+def muscle_faces(n_slices: int, n_around: int) -> np.ndarray:
+    """(2 R n_around, 3) int32 faces of one muscle mesh of S = `n_slices` slices (indices into
+    its own points; R = `surface_ring_count(S)`)."""
+    from scenes.muscle_mesh import loft_faces, surface_ring_count
+
+    return loft_faces(surface_ring_count(n_slices), n_around)[0]
 
 
 class VertexNormals:
@@ -180,13 +210,15 @@ class StageStatic:
         bone_local_points (N, 3) float32: bone vertices in their segment's rest frame, metres.
         bone_faces (K, 3) int32: indices local to each bone (0 .. its vertex count - 1).
         muscle_names / muscle_groups: M names and colouring groups.
-        n_slices (S), n_around (n): muscle ring layout (module docstring).
-        muscle_faces (2 S n, 3) int32: one muscle's faces.
-        muscle_rest_points (M (S n + 2), 3) float32: the fitted muscles' mesh points.
+        n_slices (S), n_around (n): muscle ring layout (module docstring: R rings from S slices).
+        muscle_faces (2 R n, 3) int32: one muscle's faces.
+        muscle_rest_points (M (R n + 2), 3) float32: the fitted muscles' mesh points.
         site_offsets (M+1,) int64: muscle m's action-line sites are sites[o[m]:o[m+1]] (for
             `muscle_ends`).
         skin_surface: `scenes.surface.Surface`, the skin as given (polygons, UVs, texture,
             subdivision) shown in the stage instead of `skin_faces`; None: the triangles.
+        muscle_ring_layout: (links (M, R) int32, t (M, R)) where the surface rings lie on each
+            muscle's chain (`scenes.muscle_mesh.ring_layout` of the rest shape).
     """
 
     name: str
@@ -209,6 +241,7 @@ class StageStatic:
     muscle_rest_points: np.ndarray
     site_offsets: np.ndarray
     skin_surface: object = None
+    muscle_ring_layout: tuple | None = None
 
     @classmethod
     def from_fitted(
@@ -247,6 +280,8 @@ class StageStatic:
         s = int(model.slice_centres.shape[1])
         ends = np.asarray(model.site_offsets, dtype=np.int64)
         sites = np.asarray(model.sites, dtype=np.float64)
+        origins, insertions = sites[ends[:-1]], sites[ends[1:] - 1]
+        layout = muscle_ring_layout(model)
         return cls(
             name=model.name,
             skin_rest_points=np.asarray(model.skin_vertices, dtype=np.float32),
@@ -266,14 +301,11 @@ class StageStatic:
             n_around=n_around,
             muscle_faces=muscle_faces(s, n_around),
             muscle_rest_points=muscle_points_from_slices(
-                model.slice_centres,
-                model.slice_axes,
-                sites[ends[:-1]],
-                sites[ends[1:] - 1],
-                n_around,
+                model.slice_centres, model.slice_axes, origins, insertions, n_around, layout
             ),
             site_offsets=ends,
             skin_surface=getattr(model, "surface", None),
+            muscle_ring_layout=layout,
         )
 
     @property
@@ -286,12 +318,12 @@ class StageStatic:
 
     @property
     def points_per_muscle(self) -> int:
-        """S n + 2."""
-        return self.n_slices * self.n_around + 2
+        """R n + 2 (`points_per_muscle`)."""
+        return points_per_muscle(self.n_slices, self.n_around)
 
     @property
     def muscle_point_count(self) -> int:
-        """Pm = M (S n + 2), rows of a frame's `muscle_points`."""
+        """Pm = M (R n + 2), rows of a frame's `muscle_points`."""
         return self.n_muscles * self.points_per_muscle
 
     def muscle_ends(self, sites: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -346,5 +378,5 @@ class StageStatic:
             if arr is not None and np.shape(arr) != shape:
                 raise ValueError(f"{name}: expected shape {shape}, got {np.shape(arr)}")
         return muscle_points_from_slices(
-            slice_centres, slice_axes, origins, insertions, self.n_around
+            slice_centres, slice_axes, origins, insertions, self.n_around, self.muscle_ring_layout
         )

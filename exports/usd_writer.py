@@ -75,6 +75,7 @@ from exports.usd_static import (
 )
 from scenes.atomic import new_temporary
 from scenes.errors import InputError
+from scenes.muscle_mesh import surface_ring_count
 from scenes.versions import anatomorph_version
 
 if TYPE_CHECKING:
@@ -317,6 +318,7 @@ class UsdAnimationWriter:
             "normals": self.normals or "none",
             "layers": list(self.layers),
             "muscle_slices": st.n_slices,
+            "muscle_rings": surface_ring_count(st.n_slices),
             "muscle_ring_points": st.n_around,
             "frame": "Z up, faces -Y, subject's left +X, metres",
         }
@@ -576,7 +578,10 @@ class UsdAnimationWriter:
             if arr.shape != shape:
                 raise ValueError(f"muscle_slices {name}: expected shape {shape}, got {arr.shape}")
             picked.append(arr[order])
-        return muscle_points_from_slices(*picked, st.n_around)
+        layout = st.muscle_ring_layout
+        if layout is not None:
+            layout = tuple(np.asarray(part)[order] for part in layout)
+        return muscle_points_from_slices(*picked, st.n_around, layout)
 
     def _segment_xforms(self, xforms, positions, quats_xyzw) -> np.ndarray:
         j = self.static.n_joints

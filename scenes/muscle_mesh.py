@@ -7,6 +7,15 @@ fans to the origin and the insertion plus two triangles per ring segment, wound
 counter-clockwise seen from outside (outward normals, positive volume), watertight for any
 slice shapes. The fit, the per-frame deformation and the writers all use these, so a muscle
 looks the same everywhere. Metres in, metres out.
+
+A muscle's surface as shown and pressed has more rings than it has slices
+(`surface_ring_count`): its S slices, and between them and the ends further rings
+interpolated linearly, as many in each interval of the chain [origin, slice 0 .. slice S-1,
+insertion] as keeps the intervals' steps most even (`ring_layout`, from the rest shape). Before
+it is pressed it has the loft's shape; the press can bend it every 2-3 cm. With the slices
+alone a band is 6-15 cm long; on the inside of a bend (the tensor fasciae latae over the hip
+crease, the finger extensors over a bent wrist, the semitendinosus behind a bent knee) its
+straight middle came 8-11 mm out of the skin while every ring point was pressed inside.
 """
 
 from __future__ import annotations
@@ -30,6 +39,101 @@ def slice_samples(centres: np.ndarray, axes: np.ndarray, n_around: int) -> np.nd
     c = np.asarray(centres, dtype=np.float64)
     a = np.asarray(axes, dtype=np.float64)
     return c[..., None, :] + cos[:, None] * a[..., None, 0, :] + sin[:, None] * a[..., None, 1, :]
+
+
+#: The surface has as many rings as `SURFACE_SUBDIVISION` per interval of the chain would give
+#: (`surface_ring_count`), spread over the intervals by their length (`ring_layout`).
+SURFACE_SUBDIVISION = 3
+
+
+def surface_ring_count(n_slices: int, subdivision: int = SURFACE_SUBDIVISION) -> int:
+    """Rings R = (S + 1) k - 1 of the surface of a muscle of S slices (k = `subdivision`)."""
+    return (n_slices + 1) * subdivision - 1
+
+
+def _chain(centres, origins, insertions, dtype):
+    c = np.asarray(centres, dtype=dtype)
+    first = c[:, :1] if origins is None else np.asarray(origins, dtype=dtype)[:, None]
+    last = c[:, -1:] if insertions is None else np.asarray(insertions, dtype=dtype)[:, None]
+    return np.concatenate([first, c, last], axis=1)
+
+
+def ring_layout(
+    slice_centres: np.ndarray,
+    origins: np.ndarray | None = None,
+    insertions: np.ndarray | None = None,
+    n_rings: int | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Where each surface ring lies on the chain [origin, slice 0 .. slice S-1, insertion].
+
+    Interval i of the chain (length L_i, from chain point i to i + 1) gets e_i interior rings
+    at t = 1 / (e_i + 1) .. e_i / (e_i + 1), and every slice is a ring; the R - S interior
+    rings go one at a time to the interval of largest L_i / (e_i + 1) (the first on a tie).
+
+    Args:
+        slice_centres (M, S, 3) rest centres; origins / insertions (M, 3) or None (the first /
+        last slice centre); n_rings: R >= S (default `surface_ring_count(S)`).
+
+    Returns:
+        links (M, R) int32: ring r blends chain points links[m, r] and links[m, r] + 1;
+        t (M, R) float64 in [0, 1): the share of the second.
+    """
+    chain = _chain(slice_centres, origins, insertions, np.float64)
+    m_count, s_count = chain.shape[0], chain.shape[1] - 2
+    n_rings = surface_ring_count(s_count) if n_rings is None else int(n_rings)
+    if n_rings < s_count:
+        raise InputError(f"n_rings: expected at least {s_count} (one per slice), got {n_rings}")
+    lengths = np.linalg.norm(np.diff(chain, axis=1), axis=-1)
+    extra = np.zeros((m_count, s_count + 1), dtype=np.int64)
+    rows = np.arange(m_count)
+    for _ in range(n_rings - s_count):
+        extra[rows, np.argmax(lengths / (extra + 1), axis=1)] += 1
+    links = np.zeros((m_count, n_rings), dtype=np.int32)
+    t = np.zeros((m_count, n_rings))
+    for m in range(m_count):
+        r = 0
+        for i in range(s_count + 1):
+            for j in range(1, extra[m, i] + 1):
+                links[m, r], t[m, r] = i, j / (extra[m, i] + 1)
+                r += 1
+            if i < s_count:
+                links[m, r] = i + 1
+                r += 1
+    return links, t
+
+
+def surface_rings(
+    slice_centres: np.ndarray,
+    slice_axes: np.ndarray,
+    origins: np.ndarray | None = None,
+    insertions: np.ndarray | None = None,
+    layout: tuple[np.ndarray, np.ndarray] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The surface's ring ellipses from the slices (module docstring): ring r of muscle m is
+    the linear blend, by t[m, r], of the chain's ellipses links[m, r] and links[m, r] + 1 (the
+    ends' axes are 0).
+
+    Args:
+        slice_centres (M, S, 3), slice_axes (M, S, 2, 3); origins / insertions (M, 3) or None
+        (the first / last slice centre), any float dtype; layout: `ring_layout` (links, t) of
+        the rest shape (default: the layout of these slices).
+
+    Returns:
+        centres (M, R, 3) and axes (M, R, 2, 3) in the centres' dtype.
+    """
+    c = np.asarray(slice_centres)
+    dtype = c.dtype if c.dtype.kind == "f" else np.float64
+    links, t = ring_layout(c, origins, insertions) if layout is None else layout
+    chain_c = _chain(c, origins, insertions, dtype)
+    ax = np.asarray(slice_axes, dtype=dtype)
+    zero = np.zeros_like(ax[:, :1])
+    chain_a = np.concatenate([zero, ax, zero], axis=1)
+    rows = np.arange(len(c))[:, None]
+    links = np.asarray(links, dtype=np.int64)
+    t = np.asarray(t).astype(dtype)
+    c0, c1 = chain_c[rows, links], chain_c[rows, links + 1]
+    a0, a1 = chain_a[rows, links], chain_a[rows, links + 1]
+    return c0 + t[..., None] * (c1 - c0), a0 + t[..., None, None] * (a1 - a0)
 
 
 def loft_faces(n_slices: int, n_around: int) -> tuple[np.ndarray, np.ndarray]:

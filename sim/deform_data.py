@@ -31,9 +31,10 @@ class DeformData:
             smoothing and the relaxation's targets; relax_buffers (two, V) the Jacobi iterates.
         centroids, area_vectors (F,), region_volumes (J,), region_inv_denominators (J,),
             crease_weights (V,), volume_directions (two, V): the volume restoration.
-        skin_normals (V,), face_crosses (F,) their triangles' cross products, muscle_points
-            (N,): the muscle press; bone_push (V,) the bone
-            press's pushes (m, zero between frames).
+        skin_normals (V,), face_crosses (F,) their triangles' cross products,
+            muscle_points (N,) the pressed muscle surface, muscle_points_tracked (N,) the
+            points between the two passes of the long edges' press: the muscle press;
+            bone_push (V,) the bone press's pushes (m, zero between frames).
         skin_mesh: the `wp.Mesh` over the final skin buffer the press queries (set when the
             frame is recorded with the press on, else None).
         History: previous, before (V,) the last two skin results and predicted (V,) the
@@ -91,6 +92,7 @@ class DeformData:
         self.crease_weights = zeros(v, float)
         self.volume_directions = [zeros(v, wp.vec3) for _ in range(2)]
         self.muscle_points = empty(model.n_muscle_points, wp.vec3)
+        self.muscle_points_tracked = empty(model.n_muscle_points, wp.vec3)
         self.skin_normals = empty(v, wp.vec3)
         self.face_crosses = empty(model.n_faces, wp.vec3)
         self.bone_push = zeros(v, float)

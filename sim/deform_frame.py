@@ -59,6 +59,11 @@ TRACK_SLACK = 0.005
 #: it took john's sit from 14 mm of muscle out at the crotch to 5.6 mm; with that check the
 #: deep poses measure the same without it (john's sit 0 mm either way).
 TRACK_NEAR = 0.015
+#: Muscle edges along a muscle at least this long (m) have their middle pressed under the skin
+#: too (`sim.press_kernels.press_long_edges`): the rings are 1-3 cm apart at rest, but where the
+#: press slides them along the muscle (the inside of a bent elbow) a 4 cm edge of the
+#: brachioradialis came 11.6 mm out in its middle with both ends inside.
+EDGE_CHECK_LENGTH = 0.02
 #: A bone press point whose tracked skin (`sim.press_kernels.bone_press_tracked`) is inside and
 #: at least BONE_TRACK_NEAR (m) from it (the clearance, 1 mm, and a margin for nearer skin off
 #: the tracked vertex's triangles), and no more than BONE_TRACK_SLACK (m) further than at
@@ -342,12 +347,14 @@ def launch_bone_press(model, data, skin, again: bool = False, record: bool = Fal
 
 def launch_muscle_surface(model, data, skin, press: bool, record: bool = False) -> list:
     """The skin normals and the muscle surfaces, pressed under the skin when `press` (the
-    tracked press builds the skin's BVH over `skin`, copying the rest skin into it first)."""
+    tracked press builds the skin's BVH over `skin`, copying the rest skin into it first; the
+    press of the long edges' middles runs twice, into `data.muscle_points_tracked` and back)."""
     import warp as wp
 
-    from sim.press_kernels import muscle_surface, press_tracked
+    from sim.press_kernels import muscle_surface, press_long_edges, press_tracked
 
     normals = launch_vertex_normals(model, data, skin, data.skin_normals, record)
+    first = data.muscle_points
     surface = wp.launch(
         muscle_surface,
         dim=len(data.muscle_points),
@@ -363,11 +370,14 @@ def launch_muscle_surface(model, data, skin, press: bool, record: bool = False) 
             data.skin_normals,
             model.press_vertices,
             model.clearance,
+            model.ring_links,
+            model.ring_t,
             model.n_slices,
+            model.n_rings,
             PRESS_PLANES,
             int(press),
         ],
-        outputs=[data.muscle_points],
+        outputs=[first],
         device=model.device,
         record_cmd=record,
     )
@@ -393,11 +403,36 @@ def launch_muscle_surface(model, data, skin, press: bool, record: bool = False) 
             PRESS_PLANES,
             TRACK_STEPS,
         ],
-        outputs=[data.nearest, data.muscle_points],
+        outputs=[data.nearest, first],
         device=model.device,
         record_cmd=record,
     )
-    return [*normals, surface, tracked]
+    edges = []
+    between = data.muscle_points_tracked
+    for source, target in ((first, between), (between, first)):
+        edges.append(
+            wp.launch(
+                press_long_edges,
+                dim=len(data.muscle_points),
+                inputs=[
+                    source,
+                    skin,
+                    data.skin_normals,
+                    *model.neighbours,
+                    model.clearance,
+                    data.nearest,
+                    data.skin_mesh.id,
+                    model.n_around,
+                    model.n_rings,
+                    EDGE_CHECK_LENGTH,
+                    TRACK_STEPS,
+                ],
+                outputs=[target],
+                device=model.device,
+                record_cmd=record,
+            )
+        )
+    return [*normals, surface, tracked, *edges]
 
 
 def _smoothing_step(model, data, vertices, source: int, rate: float):

@@ -389,7 +389,8 @@ class DeformModel:
         n_around: points per muscle ring of the muscle surfaces.
 
     Attributes (M muscles, S slices, J segments, V skin vertices, F skin faces, P' sites with the
-    wrap sites, N = M (S n_around + 2) muscle surface points):
+    wrap sites, R = `scenes.muscle_mesh.surface_ring_count(S)` surface rings, N = M (R n_around
+    + 2) muscle surface points):
         Sizes: n_muscles, n_slices, n_joints, n_vertices, n_faces, n_around, n_wrap_sites,
             n_line_sites (P'), n_curve_samples, n_muscle_points; curve_samples (per site span).
         Action lines: rest_sites (P',), site_segments, site_offsets (M + 1,), wrap_from,
@@ -409,7 +410,8 @@ class DeformModel:
         Volume restoration: faces (3 F,), region, vert_region, region_vertices (CSR triples),
             vert_faces (CSR pair), rest_region_volumes (J,), all_vertices (V,) int32 (the
             smoothing of its directions runs over every vertex).
-        Muscle press: ring_cos, ring_sin (n_around,), press_vertices (N PRESS_PLANES,),
+        Muscle press: ring_cos, ring_sin (n_around,), n_rings (R), ring_links (M R,) int32 and
+            ring_t (M R,) (`scenes.muscle_mesh.ring_layout`), press_vertices (N PRESS_PLANES,),
             neighbours (CSR pair), rest_nearest (N,) int32, rest_distance, clearance (N,).
         Bone clearance: bone_active (int32 skin vertices, or None when off), bone_points,
             bone_normals, bone_point_segments, bone_slots, bone_limit.
@@ -664,7 +666,7 @@ def _build_press(model, fitted, params, n_around: int) -> None:
     import warp as wp
     from scipy.spatial import cKDTree
 
-    from scenes.muscle_mesh import slice_samples
+    from scenes.muscle_mesh import ring_layout, slice_samples, surface_rings
 
     if not (isinstance(n_around, int) and n_around >= 3):
         raise InputError(f"n_around: expected an integer >= 3, got {n_around!r}")
@@ -678,10 +680,14 @@ def _build_press(model, fitted, params, n_around: int) -> None:
     ax = np.asarray(fitted.slice_axes, dtype=np.float64)
     sites = np.asarray(fitted.sites, dtype=np.float64)
     offsets = np.asarray(fitted.site_offsets, dtype=np.int64)
+    origins, insertions = sites[offsets[:-1]], sites[offsets[1:] - 1]
+    links, t = ring_layout(c, origins, insertions)
+    model.n_rings = links.shape[1]
+    model.ring_links = _array(model, links.ravel(), wp.int32)
+    model.ring_t = _array(model, t.ravel().astype(np.float32), float)
+    c, ax = surface_rings(c, ax, origins, insertions, (links, t))
     rings = slice_samples(c, ax, n_around).reshape(model.n_muscles, -1, 3)
-    rest = np.concatenate(
-        [sites[offsets[:-1]][:, None], rings, sites[offsets[1:] - 1][:, None]], axis=1
-    ).reshape(-1, 3)
+    rest = np.concatenate([origins[:, None], rings, insertions[:, None]], axis=1).reshape(-1, 3)
     vertices, clearance = press_planes(
         rest, rest_skin, faces, PRESS_PLANES, params.muscle_clearance
     )

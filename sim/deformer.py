@@ -245,9 +245,10 @@ class DeformState:
         slice_centres: (M, S, 3); slice_axes: (M, S, 2, 3) ellipse axis vectors (bulged).
         area_scales: (M, S) slice area / rest area.
         sites: (P, 3) moved action-line sites (the model's, without the virtual wrap sites).
-        muscle_points: (M (S n + 2), 3) every muscle's surface in the stage layout
-            (`exports.usd_static.muscle_points_from_slices`: origin, S rings of n points,
-            insertion), pressed under the skin when `SimParams.press_muscles` is on.
+        muscle_points: (M (R n + 2), 3) every muscle's surface in the stage layout
+            (`exports.usd_static.muscle_points_from_slices`: origin, R rings of n points made
+            from the S slices, insertion), pressed under the skin when
+            `SimParams.press_muscles` is on.
         muscle_lengths: (M,) sampled action-line lengths.
         segment_rotations: (J, 3, 3), segment_translations: (J, 3) the input motion (float64).
     """

@@ -11,6 +11,9 @@ measure each of those, per frame, with the worst frame and the worst place:
   the skin overlaps itself, covered twice, is inside).
 - **Muscles outside** (`muscle_containment`): share of muscle surface points deeper outside
   than `MUSCLE_OUTSIDE_THRESHOLD` (2 mm), and the deepest (m), per frame and per muscle group.
+  The points are the muscle meshes' vertices and the midpoints of their edges: a muscle's
+  straight band between two pressed rings can leave the skin where the skin curves in between
+  them (with five rings the middle of a band came 11 mm out while every vertex was inside).
 - **Bones outside beyond rest** (`bone_containment`): per bone, the largest amount by which
   one of its surface points is further outside the skin in the frame than that same point was
   at rest (m, 0 when none is), so the parts of the generic model that already stick out at
@@ -241,6 +244,8 @@ class LayerMeter:
         bone_points: (N, 3) rest bone surface points (vertices, points on the faces); bone_of_point
             (N,) their bone; bone_names.
         point_segment: (N,) the segment that moves each bone point.
+        muscle_edges: (E, 2) int64 rows into a frame's muscle points: the midpoints of these
+            edges are measured too (their group the first end's); None: the points alone.
         region_of_vertex: (V,) a name index per skin vertex for the worst fold's place, with
             region_names (e.g. its dominant segment), or None.
 
@@ -258,6 +263,7 @@ class LayerMeter:
     point_segment: np.ndarray
     region_of_vertex: np.ndarray | None = None
     region_names: tuple = ()
+    muscle_edges: np.ndarray | None = None
     device: str = "cpu"
     frames: list = field(default_factory=list)
 
@@ -276,13 +282,25 @@ class LayerMeter:
         self._rest_bone_out = depth_out
         self._rest_intersections = query.self_intersections()
         self._folds = FoldReference.from_rest(rest, self.faces)
-        self._group_count = np.bincount(self.muscle_group, minlength=len(self.group_names))
+        groups = np.asarray(self.muscle_group, dtype=np.int64)
+        if self.muscle_edges is not None:
+            groups = np.concatenate([groups, groups[np.asarray(self.muscle_edges)[:, 0]]])
+        self._sample_group = groups
+        self._group_count = np.bincount(groups, minlength=len(self.group_names))
         self._group_out_share = np.zeros(len(self.group_names))
         self._group_depth = np.zeros(len(self.group_names))
         self._bone_excess = np.zeros(n_bones)
         self._bone_frame = np.full(n_bones, -1)
         self._fold_place = np.zeros(max(len(self.region_names), 1))
         self._query = query
+
+    def muscle_samples(self, muscle_points: np.ndarray) -> np.ndarray:
+        """(Pm + E, 3) float64: the muscle points (Pm, 3) and the midpoints of `muscle_edges`."""
+        pts = np.asarray(muscle_points, dtype=np.float64).reshape(-1, 3)
+        if self.muscle_edges is None:
+            return pts
+        edges = np.asarray(self.muscle_edges)
+        return np.concatenate([pts, 0.5 * (pts[edges[:, 0]] + pts[edges[:, 1]])])
 
     @staticmethod
     def _near_surface(query: SkinQuery, points: np.ndarray, depth_out: np.ndarray) -> np.ndarray:
@@ -307,14 +325,14 @@ class LayerMeter:
         (J, 3, 3) and (J, 3) (bone vertices move rigidly with `point_segment`)."""
         query = self._query
         query.update(skin)
-        mdepth = query.outside_depths(muscle_points)
+        mdepth = query.outside_depths(self.muscle_samples(muscle_points))
         out = mdepth > MUSCLE_OUTSIDE_THRESHOLD
         n_groups = len(self.group_names)
-        g_out = np.bincount(self.muscle_group[out], minlength=n_groups)
+        g_out = np.bincount(self._sample_group[out], minlength=n_groups)
         share = g_out / np.maximum(self._group_count, 1)
         np.maximum(self._group_out_share, share, out=self._group_out_share)
         g_depth = np.zeros(n_groups)
-        np.maximum.at(g_depth, self.muscle_group, mdepth)
+        np.maximum.at(g_depth, self._sample_group, mdepth)
         np.maximum(self._group_depth, g_depth, out=self._group_depth)
 
         rows = self._bone_rows
@@ -398,13 +416,19 @@ class LayerMeter:
 
 def layer_meter_for(model, device: str = "cpu", n_around: int = 12) -> LayerMeter:
     """A `LayerMeter` for a `FittedModel`: its muscle groups (surface points in the stage
-    layout, `n_around` per ring), bone surfaces (vertices and points on the faces) and
-    segments, fold places by dominant segment."""
+    layout, `n_around` per ring, and their mesh edges' midpoints), bone surfaces (vertices
+    and points on the faces) and segments, fold places by dominant segment."""
+    from exports.usd_static import muscle_faces, points_per_muscle
     from fitting.surface_samples import surface_points
     from sim.metrics import dominant_vertex_segments
 
     s = np.asarray(model.slice_centres).shape[1]
-    per = s * n_around + 2
+    per = points_per_muscle(s, n_around)
+    one = muscle_faces(s, n_around)
+    pairs = np.sort(np.concatenate([one[:, [0, 1]], one[:, [1, 2]], one[:, [2, 0]]]), axis=1)
+    pairs = np.unique(pairs, axis=0).astype(np.int64)
+    m_count = len(model.muscle_names)
+    edges = (pairs[None] + (per * np.arange(m_count))[:, None, None]).reshape(-1, 2)
     names = tuple(dict.fromkeys(model.muscle_groups))
     index = {g: i for i, g in enumerate(names)}
     group_of_muscle = np.array([index[g] for g in model.muscle_groups], dtype=np.int64)
@@ -424,6 +448,7 @@ def layer_meter_for(model, device: str = "cpu", n_around: int = 12) -> LayerMete
         region_of_vertex=dominant_vertex_segments(model.lbs_indices, model.lbs_weights),
         region_names=tuple(model.joint_names),
         device=device,
+        muscle_edges=edges,
     )
 
 

@@ -66,6 +66,27 @@ def vertex_normals(
     normals[v] = n
 
 
+@wp.func
+def chain_ellipse(
+    slice_c: wp.array[wp.vec3],
+    slice_a0: wp.array[wp.vec3],
+    slice_a1: wp.array[wp.vec3],
+    origin: wp.vec3,
+    insertion: wp.vec3,
+    m: int,
+    n_slices: int,
+    link: int,
+):
+    """Centre and axes of ellipse `link` of muscle m's chain [origin (axes 0), slice 0 ..
+    slice S-1, insertion (axes 0)] (`scenes.muscle_mesh.surface_rings`)."""
+    if link == 0:
+        return origin, wp.vec3(0.0), wp.vec3(0.0)
+    if link > n_slices:
+        return insertion, wp.vec3(0.0), wp.vec3(0.0)
+    j = m * n_slices + link - 1
+    return slice_c[j], slice_a0[j], slice_a1[j]
+
+
 @wp.kernel
 def muscle_surface(
     slice_c: wp.array[wp.vec3],
@@ -79,34 +100,54 @@ def muscle_surface(
     skin_normals: wp.array[wp.vec3],
     point_vertices: wp.array[wp.int32],
     clearance: wp.array[float],
+    ring_links: wp.array[wp.int32],
+    ring_t: wp.array[float],
     n_slices: int,
+    n_rings: int,
     n_planes: int,
     press: int,
     points: wp.array[wp.vec3],
 ):
-    """points[i]: surface point i of muscle m = i / (S n + 2) (n = ring_cos.shape[0]).
+    """points[i]: surface point i of muscle m = i / (R n + 2) (n = ring_cos.shape[0], R =
+    n_rings).
 
     Row 0 of a muscle is its origin (first site), the last row its insertion (last site), the
-    rows between ring s, angle k: c + cos_k A0 + sin_k A1 of slice (m, s). With press != 0 the
+    rows between ring r, angle q: c + cos_q A0 + sin_q A1 of the ellipse that blends, by t =
+    ring_t[m R + r], the chain's ellipses ring_links[m R + r] and the next (`chain_ellipse`,
+    `scenes.muscle_mesh.surface_rings`). With press != 0 the
     point x is then taken below the tangent planes of its skin vertices point_vertices[i K ..
     i K + K - 1] (K = n_planes, -1: unused) in turn: x -= e n_v with e = (x - skin[v]) . n_v +
     clearance[i] whenever e > 0 (n_v the vertex's unit normal).
     """
     i = wp.tid()
     n = ring_cos.shape[0]
-    per = n_slices * n + 2
+    per = n_rings * n + 2
     m = i // per
     r = i - m * per
-    x = wp.vec3(0.0)
-    if r == 0:
-        x = sites[site_offsets[m]]
-    elif r == per - 1:
-        x = sites[site_offsets[m + 1] - 1]
-    else:
-        s = (r - 1) // n
-        k = r - 1 - s * n
-        j = m * n_slices + s
-        x = slice_c[j] + ring_cos[k] * slice_a0[j] + ring_sin[k] * slice_a1[j]
+    origin = sites[site_offsets[m]]
+    insertion = sites[site_offsets[m + 1] - 1]
+    x = origin
+    if r == per - 1:
+        x = insertion
+    elif r > 0:
+        ring = (r - 1) // n
+        k = r - 1 - ring * n
+        link = ring_links[m * n_rings + ring]
+        t = ring_t[m * n_rings + ring]
+        c0, p0, q0 = chain_ellipse(
+            slice_c, slice_a0, slice_a1, origin, insertion, m, n_slices, link
+        )
+        centre = c0
+        a0 = p0
+        a1 = q0
+        if t > 0.0:
+            c1, p1, q1 = chain_ellipse(
+                slice_c, slice_a0, slice_a1, origin, insertion, m, n_slices, link + 1
+            )
+            centre = c0 + t * (c1 - c0)
+            a0 = p0 + t * (p1 - p0)
+            a1 = q0 + t * (q1 - q0)
+        x = centre + ring_cos[k] * a0 + ring_sin[k] * a1
     if press != 0:
         c = clearance[i]
         q = i * n_planes
@@ -651,3 +692,120 @@ def press_tracked(
             if wp.length(gap) > 0.0:
                 x = closest + c * wp.normalize(gap)
     points[i] = x
+
+
+@wp.func
+def edge_push(
+    a: wp.vec3,
+    b: wp.vec3,
+    start: int,
+    skin: wp.array[wp.vec3],
+    skin_normals: wp.array[wp.vec3],
+    neighbour_offsets: wp.array[wp.int32],
+    neighbours: wp.array[wp.int32],
+    clearance: float,
+    min_length: float,
+    steps: int,
+):
+    """How far (m) and along which unit direction the middle of the muscle edge a-b must move
+    to lie `clearance` under the tangent plane of its nearest skin vertex (found by walking
+    from vertex `start`); 0 for an edge shorter than `min_length`, a middle already under, or
+    a vertex whose normal faces against `start`'s."""
+    if wp.length(b - a) < min_length:
+        return 0.0, wp.vec3(0.0)
+    middle = 0.5 * (a + b)
+    v = walk_to_nearest(middle, start, skin, neighbour_offsets, neighbours, steps)
+    up = skin_normals[v]
+    e = wp.dot(middle - skin[v], up) + clearance
+    if e > 0.0:
+        return e, up
+    return 0.0, up
+
+
+@wp.func
+def stays_under(
+    x: wp.vec3, own: int, clearance: float, skin: wp.array[wp.vec3], normals: wp.array[wp.vec3]
+):
+    """Whether x is at least `clearance` under the tangent plane of skin vertex `own`."""
+    return wp.dot(x - skin[own], normals[own]) + clearance <= 0.0
+
+
+@wp.kernel
+def press_long_edges(
+    before: wp.array[wp.vec3],
+    skin: wp.array[wp.vec3],
+    skin_normals: wp.array[wp.vec3],
+    neighbour_offsets: wp.array[wp.int32],
+    neighbours: wp.array[wp.int32],
+    clearance: wp.array[float],
+    nearest: wp.array[wp.int32],
+    skin_mesh: wp.uint64,
+    n_around: int,
+    n_rings: int,
+    min_length: float,
+    steps: int,
+    points: wp.array[wp.vec3],
+):
+    """points[i] = before[i] pushed under the skin with the edges along its muscle (to the
+    same angle's point of the ring before and after it, or to the origin / insertion for the
+    first / last ring; R = n_rings rings of n = n_around points): the middle of every such edge
+    at least `min_length` (m) long is taken under the tangent plane of the skin vertex nearest
+    to it (`edge_push`, the walk starting from the lower end's tracked vertex nearest[...]).
+
+    Both ends of an edge move by its push, or the ring point by twice it where the other end
+    cannot: an origin or insertion (the muscle's sites stay), or a point the push would take
+    above its own tracked vertex's tangent plane (`stays_under`; in the inside of a bent elbow
+    the two ends lie under skin facing opposite ways). A point takes the larger push of its
+    two edges that leaves it under its own vertex nearest[i]'s plane by its clearance and
+    inside the skin (`inside_by_rays` on `skin_mesh`, the BVH of this skin): far from the
+    edge's middle its skin can face another way, across the gluteal cleft a push took a
+    point 18 mm out. Origins and insertions are copied. Each thread reads `before` and writes
+    its own point only."""
+    i = wp.tid()
+    per = n_rings * n_around + 2
+    r = i - (i // per) * per
+    x = before[i]
+    if r == 0 or r == per - 1:
+        points[i] = x
+        return
+    ring = (r - 1) // n_around
+    c = clearance[i]
+    own = nearest[i]
+    best = float(0.0)
+    chosen = x
+    for side in range(2):
+        other = i + n_around
+        site = ring == n_rings - 1
+        if side == 0:
+            other = i - n_around
+            site = ring == 0
+        if site:
+            other = i - r
+            if side == 1:
+                other = i - r + per - 1
+        lower = wp.min(i, other)
+        e, up = edge_push(
+            before[lower],
+            before[wp.max(i, other)],
+            nearest[lower],
+            skin,
+            skin_normals,
+            neighbour_offsets,
+            neighbours,
+            clearance[lower],
+            min_length,
+            steps,
+        )
+        if e > 0.0:
+            if site:
+                e = 2.0 * e
+            elif not stays_under(
+                before[other] - e * up, nearest[other], clearance[other], skin, skin_normals
+            ):
+                e = 2.0 * e
+            pushed = x - e * up
+            if e > best and stays_under(pushed, own, c, skin, skin_normals):
+                if inside_by_rays(skin_mesh, pushed):
+                    best = e
+                    chosen = pushed
+    points[i] = chosen

@@ -192,3 +192,28 @@ def test_the_bones_are_tested_between_their_vertices_too(john_model):
     gaps = np.linalg.norm(points[:, None] - points[None], axis=2)
     np.fill_diagonal(gaps, np.inf)
     assert gaps.min(axis=1).max() < 2.0 * np.sqrt(3.0) * BONE_TEST_SPACING
+
+
+def test_a_muscle_edge_across_the_hole_of_a_ring_is_outside_in_its_middle():
+    """Two muscle points inside a torus skin on opposite sides of its hole: both are inside,
+    the middle of the edge joining them is 3 cm out (major radius 5 cm, tube radius 2 cm)."""
+    from sim.layer_metrics import LayerMeter
+
+    skin = trimesh.creation.torus(major_radius=0.05, minor_radius=0.02, major_sections=64)
+    muscle = np.array([[0.05, 0.0, 0.0], [-0.05, 0.0, 0.0]])
+    common = dict(
+        rest_skin=skin.vertices,
+        faces=skin.faces,
+        muscle_group=np.zeros(2, dtype=np.int64),
+        group_names=("across",),
+        bone_points=np.zeros((0, 3)),
+        bone_of_point=np.zeros(0, dtype=np.int64),
+        bone_names=(),
+        point_segment=np.zeros(0, dtype=np.int64),
+    )
+    still = np.eye(3)[None], np.zeros((1, 3))
+    for edges, deepest, share in ((None, 0.0, 0.0), (np.array([[0, 1]]), 0.03, 1 / 3)):
+        meter = LayerMeter(**common, muscle_edges=edges)
+        meter.add(skin.vertices, muscle, *still, frame=0)
+        assert meter.frames[-1]["muscle_outside_max"] == pytest.approx(deepest, abs=2e-4)
+        assert meter.frames[-1]["muscle_outside_share"] == pytest.approx(share)

@@ -5,7 +5,15 @@ import pytest
 import trimesh
 
 from scenes.errors import InputError
-from scenes.muscle_mesh import loft_faces, muscle_meshes, ring_angles, slice_samples
+from scenes.muscle_mesh import (
+    loft_faces,
+    muscle_meshes,
+    ring_angles,
+    ring_layout,
+    slice_samples,
+    surface_ring_count,
+    surface_rings,
+)
 
 
 def _spindle(m_count: int, s_count: int, rng) -> tuple[np.ndarray, np.ndarray]:
@@ -61,3 +69,52 @@ def test_loft_is_closed_outward_and_parts_are_the_bands():
 def test_too_few_points_per_ring_is_refused():
     with pytest.raises(InputError, match="n_around"):
         loft_faces(3, 2)
+
+
+def test_surface_rings_spread_by_length_lie_on_the_loft():
+    """Rings go to the longest intervals first, every slice stays a ring, and each added ring
+    lies on the loft of the slices (between two rings, or between an end and its ring)."""
+    s_count, n = 3, 8
+    centres = np.zeros((1, s_count, 3))
+    centres[0, :, 2] = [0.0, 0.01, 0.10]
+    origins, insertions = np.array([[0.0, 0.0, -0.01]]), np.array([[0.0, 0.0, 0.14]])
+    axes = np.zeros((1, s_count, 2, 3))
+    axes[0, :, 0, 0], axes[0, :, 1, 1] = [0.01, 0.02, 0.015], [0.01, 0.01, 0.02]
+    links, t = ring_layout(centres, origins, insertions, n_rings=7)
+    # Intervals 10, 10, 90 and 40 mm long: the 90 mm one takes three of the 4 extra rings.
+    assert links.tolist() == [[1, 2, 2, 2, 2, 3, 3]]
+    np.testing.assert_allclose(t, [[0.0, 0.0, 0.25, 0.5, 0.75, 0.0, 0.5]])
+    c, a = surface_rings(centres, axes, origins, insertions, (links, t))
+    np.testing.assert_allclose(c[0, 0], centres[0, 0])
+    np.testing.assert_allclose(a[0, 5], axes[0, 2])
+    np.testing.assert_allclose(c[0, 3, 2], 0.055)
+    np.testing.assert_allclose(a[0, 3], 0.5 * (axes[0, 1] + axes[0, 2]))
+    np.testing.assert_allclose(a[0, 6], 0.5 * axes[0, 2])  # halfway to the insertion's point
+    # A ring point is the blend of the coarse loft's points at its angle (or its end point):
+    # it lies on the loft's edge between them.
+    dense = slice_samples(c, a, n)[0]
+    rims = slice_samples(centres, axes, n)[0]
+    ends = np.repeat(origins, n, 0)[None], np.repeat(insertions, n, 0)[None]
+    chain = np.concatenate([ends[0], rims, ends[1]])
+    for r in range(links.shape[1]):
+        k, share = links[0, r], t[0, r]
+        blend = (1 - share) * chain[k] + share * chain[k + 1]
+        np.testing.assert_allclose(dense[r], blend, atol=1e-15)
+    assert surface_ring_count(s_count) == 11
+
+
+def test_default_layout_has_a_ring_every_few_centimetres_on_a_long_muscle():
+    s_count = 5
+    centres = np.zeros((1, s_count, 3))
+    centres[0, :, 2] = np.linspace(0.10, 0.30, s_count)
+    links, t = ring_layout(centres, np.zeros((1, 3)), np.array([[0.0, 0.0, 0.45]]))
+    assert links.shape == (1, surface_ring_count(s_count))
+    c, _ = surface_rings(
+        centres,
+        np.zeros((1, s_count, 2, 3)),
+        np.zeros((1, 3)),
+        np.array([[0.0, 0.0, 0.45]]),
+        (links, t),
+    )
+    steps = np.diff(np.concatenate([[0.0], c[0, :, 2], [0.45]]))
+    assert steps.min() > 0.0 and steps.max() <= 0.05 + 1e-12

@@ -396,3 +396,60 @@ def test_spread_push_reaches_one_ring_further_at_half_height():
         )
         push, out = out, push
     np.testing.assert_allclose(push.numpy(), [0.004, 0.002, 0.001, 0.0005, 0.001], rtol=1e-6)
+
+
+def test_a_long_muscle_edge_across_the_inside_of_a_ring_is_pressed_in_its_middle():
+    """A muscle along the core circle of a torus skin (major radius 5 cm, tube 2 cm), its two
+    rings 120 degrees apart: both inside, the straight edge between them 5 mm out of the
+    skin's inner side in its middle. `press_long_edges` moves both ends by the same push
+    along the skin's normal there, so the middle ends under the skin by about its clearance
+    and every point stays inside; an edge shorter than `min_length` is left alone."""
+    import warp as wp
+
+    from sim.deform_model import vertex_neighbours
+    from sim.layer_metrics import outside_depths
+    from sim.press_kernels import press_long_edges
+
+    torus = trimesh.creation.torus(
+        major_radius=0.05, minor_radius=0.02, major_sections=96, minor_sections=32
+    )
+    skin, faces = np.asarray(torus.vertices), np.asarray(torus.faces)
+    angles = np.radians([-90.0, -60.0, 60.0, 90.0])  # origin, ring 0, ring 1, insertion
+    muscle = np.stack([0.05 * np.cos(angles), 0.05 * np.sin(angles), np.zeros(4)], axis=1)
+    middle = 0.5 * (muscle[1] + muscle[2])
+    assert outside_depths(skin, faces, middle[None])[0] == pytest.approx(0.005, abs=3e-4)
+    skin32, flat, _, _, normals, _ = _skin_on_device(skin, faces)
+    offsets, neighbours = vertex_neighbours(faces, len(skin))
+    mesh = wp.Mesh(points=skin32, indices=flat)
+    nearest = np.linalg.norm(muscle[:, None] - skin[None], axis=2).argmin(axis=1)
+    results = {}
+    for min_length in (0.02, 0.1):
+        out = _arr(np.zeros((4, 3), np.float32), wp.vec3)
+        wp.launch(
+            press_long_edges,
+            4,
+            inputs=[
+                _arr(muscle.astype(np.float32), wp.vec3),
+                skin32,
+                normals,
+                _arr(offsets, wp.int32),
+                _arr(neighbours, wp.int32),
+                _arr(np.full(4, 0.003, np.float32), float),
+                _arr(nearest.astype(np.int32), wp.int32),
+                mesh.id,
+                1,
+                2,
+                min_length,
+                64,
+            ],
+            outputs=[out],
+        )
+        results[min_length] = out.numpy().astype(np.float64)
+    pressed = results[0.02]
+    np.testing.assert_array_equal(pressed[[0, 3]], muscle[[0, 3]].astype(np.float32))
+    push = pressed[1:3] - muscle[1:3]
+    np.testing.assert_allclose(push[0], push[1], atol=1e-6)
+    assert np.linalg.norm(push[0]) == pytest.approx(0.008, abs=1e-3)  # 5 mm out + 3 mm
+    assert np.all(outside_depths(skin, faces, pressed) == 0.0)
+    assert outside_depths(skin, faces, 0.5 * (pressed[1] + pressed[2])[None])[0] == 0.0
+    np.testing.assert_allclose(results[0.1], muscle, atol=1e-7)

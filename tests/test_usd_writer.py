@@ -254,19 +254,20 @@ def test_muscles_per_group_with_subsets_and_colours(stage, model, static, frames
 
 
 def test_muscle_layout_is_the_fits_muscle_mesh(model, static):
-    """The stage's rest muscle meshes: `scenes.muscle_mesh.muscle_meshes` (float64) to float32."""
-    from scenes.muscle_mesh import muscle_meshes
+    """The stage's rest muscle meshes: `scenes.muscle_mesh.muscle_meshes` (float64) of the
+    surface rings (`surface_rings`) to float32, a ring on every slice."""
+    from scenes.muscle_mesh import muscle_meshes, surface_rings
 
     off = model.site_offsets
-    verts, faces, _ = muscle_meshes(
-        model.slice_centres,
-        model.slice_axes,
-        static.n_around,
-        model.sites[off[:-1]],
-        model.sites[off[1:] - 1],
-    )
+    ends = model.sites[off[:-1]], model.sites[off[1:] - 1]
+    centres, axes = surface_rings(model.slice_centres, model.slice_axes, *ends)
+    verts, faces, _ = muscle_meshes(centres, axes, static.n_around, *ends)
     assert np.abs(verts - static.muscle_rest_points).max() < 1e-6
     assert np.array_equal(faces[: len(static.muscle_faces)], static.muscle_faces)
+    _, t = static.muscle_ring_layout
+    on_slice = t == 0.0
+    assert (on_slice.sum(axis=1) == model.slice_centres.shape[1]).all()
+    np.testing.assert_allclose(centres[on_slice], model.slice_centres.reshape(-1, 3), atol=1e-12)
 
 
 def test_static_helpers(model, static):

@@ -22,7 +22,14 @@ import numpy as np
 
 from exports.contact_sheet import contact_sheet, write_png
 from exports.render import SceneMesh, frame_camera, prepare_scene, render
-from exports.usd_static import BONE_COLOR, SKIN_COLOR, StageStatic, muscle_faces, muscle_group_color
+from exports.usd_static import (
+    BONE_COLOR,
+    SKIN_COLOR,
+    StageStatic,
+    muscle_faces,
+    muscle_group_color,
+    points_per_muscle,
+)
 from exports.usd_writer import UsdAnimationWriter
 from scenes.errors import InputError
 from sim.app.frame_loop import check_frame, write_state
@@ -264,7 +271,7 @@ def closeup_meshes(model, skin, muscle_points, rotations, translations, n_around
     """Opaque skin, muscles (coloured by group) and bones of one frame, for a close-up."""
 
     m, s = np.asarray(model.slice_centres).shape[:2]
-    per = s * n_around + 2
+    per = points_per_muscle(s, n_around)
     one = muscle_faces(s, n_around)
     faces = (one[None] + (per * np.arange(m))[:, None, None]).reshape(-1, 3)
     colors = np.array([muscle_group_color(g) for g in model.muscle_groups], dtype=np.float32)
