@@ -33,7 +33,8 @@ class DeformData:
             crease_weights (V,), volume_directions (two, V): the volume restoration.
         skin_normals (V,), face_crosses (F,) their triangles' cross products,
             muscle_points (N,) the pressed muscle surface, muscle_points_tracked (N,) the
-            points between the two passes of the long edges' press: the muscle press;
+            points between the two passes of the long edges' press, edge_pushes (2 E,) and
+            edge_directions (E,) that press's pushes: the muscle press;
             bone_push (V,) the bone press's pushes (m, zero between frames).
         skin_mesh: the `wp.Mesh` over the final skin buffer the press queries (set when the
             frame is recorded with the press on, else None).
@@ -93,6 +94,9 @@ class DeformData:
         self.volume_directions = [zeros(v, wp.vec3) for _ in range(2)]
         self.muscle_points = empty(model.n_muscle_points, wp.vec3)
         self.muscle_points_tracked = empty(model.n_muscle_points, wp.vec3)
+        n_edges = len(model.muscle_edges) // 2
+        self.edge_pushes = zeros(2 * n_edges, float)
+        self.edge_directions = zeros(n_edges, wp.vec3)
         self.skin_normals = empty(v, wp.vec3)
         self.face_crosses = empty(model.n_faces, wp.vec3)
         self.bone_push = zeros(v, float)

@@ -60,10 +60,13 @@ TRACK_SLACK = 0.005
 #: deep poses measure the same without it (john's sit 0 mm either way).
 TRACK_NEAR = 0.015
 #: Muscle edges along a muscle at least this long (m) have their middle pressed under the skin
-#: too (`sim.press_kernels.press_long_edges`): the rings are 1-3 cm apart at rest, but where the
+#: too (`sim.press_kernels.edge_pushes`): the rings are 1-3 cm apart at rest, but where the
 #: press slides them along the muscle (the inside of a bent elbow) a 4 cm edge of the
 #: brachioradialis came 11.6 mm out in its middle with both ends inside.
 EDGE_CHECK_LENGTH = 0.02
+#: Passes of that press per frame (the second starts from the first's result: one pass left the
+#: adductor longus 7.6 mm out of the user scan's squat, two 3.2 mm).
+EDGE_PASSES = 2
 #: A bone press point whose tracked skin (`sim.press_kernels.bone_press_tracked`) is inside and
 #: at least BONE_TRACK_NEAR (m) from it (the clearance, 1 mm, and a margin for nearer skin off
 #: the tracked vertex's triangles), and no more than BONE_TRACK_SLACK (m) further than at
@@ -348,13 +351,17 @@ def launch_bone_press(model, data, skin, again: bool = False, record: bool = Fal
 def launch_muscle_surface(model, data, skin, press: bool, record: bool = False) -> list:
     """The skin normals and the muscle surfaces, pressed under the skin when `press` (the
     tracked press builds the skin's BVH over `skin`, copying the rest skin into it first; the
-    press of the long edges' middles runs twice, into `data.muscle_points_tracked` and back)."""
+    press of the long edges' middles runs `EDGE_PASSES` times, from one of
+    `data.muscle_points_tracked` and `data.muscle_points` into the other, ending in the
+    latter)."""
     import warp as wp
 
-    from sim.press_kernels import muscle_surface, press_long_edges, press_tracked
+    from sim.press_kernels import apply_edge_pushes, edge_pushes, muscle_surface, press_tracked
 
     normals = launch_vertex_normals(model, data, skin, data.skin_normals, record)
-    first = data.muscle_points
+    # The press's passes alternate between the two buffers and end in data.muscle_points.
+    buffers = [data.muscle_points, data.muscle_points_tracked]
+    first = buffers[EDGE_PASSES % 2] if press else data.muscle_points
     surface = wp.launch(
         muscle_surface,
         dim=len(data.muscle_points),
@@ -408,12 +415,13 @@ def launch_muscle_surface(model, data, skin, press: bool, record: bool = False) 
         record_cmd=record,
     )
     edges = []
-    between = data.muscle_points_tracked
-    for source, target in ((first, between), (between, first)):
+    per = model.n_muscle_points // model.n_muscles
+    for k in range(EDGE_PASSES):
+        source, target = buffers[(EDGE_PASSES - k) % 2], buffers[(EDGE_PASSES - k - 1) % 2]
         edges.append(
             wp.launch(
-                press_long_edges,
-                dim=len(data.muscle_points),
+                edge_pushes,
+                dim=len(data.edge_directions),
                 inputs=[
                     source,
                     skin,
@@ -421,10 +429,31 @@ def launch_muscle_surface(model, data, skin, press: bool, record: bool = False) 
                     *model.neighbours,
                     model.clearance,
                     data.nearest,
-                    data.skin_mesh.id,
-                    model.n_around,
-                    model.n_rings,
+                    model.muscle_edges,
+                    per,
                     EDGE_CHECK_LENGTH,
+                    TRACK_STEPS,
+                ],
+                outputs=[data.edge_pushes, data.edge_directions],
+                device=model.device,
+                record_cmd=record,
+            )
+        )
+        edges.append(
+            wp.launch(
+                apply_edge_pushes,
+                dim=len(data.muscle_points),
+                inputs=[
+                    source,
+                    data.edge_pushes,
+                    data.edge_directions,
+                    model.point_edge_offsets,
+                    model.point_edges,
+                    skin,
+                    data.skin_normals,
+                    *model.neighbours,
+                    data.nearest,
+                    data.skin_mesh.id,
                     TRACK_STEPS,
                 ],
                 outputs=[target],

@@ -411,7 +411,9 @@ class DeformModel:
             vert_faces (CSR pair), rest_region_volumes (J,), all_vertices (V,) int32 (the
             smoothing of its directions runs over every vertex).
         Muscle press: ring_cos, ring_sin (n_around,), n_rings (R), ring_links (M R,) int32 and
-            ring_t (M R,) (`scenes.muscle_mesh.ring_layout`), press_vertices (N PRESS_PLANES,),
+            ring_t (M R,) (`scenes.muscle_mesh.ring_layout`), muscle_edges (2 E,),
+            point_edge_offsets (N + 1,), point_edges (2 E,) (`muscle_mesh_edges`),
+            press_vertices (N PRESS_PLANES,),
             neighbours (CSR pair), rest_nearest (N,) int32, rest_distance, clearance (N,).
         Bone clearance: bone_active (int32 skin vertices, or None when off), bone_points,
             bone_normals, bone_point_segments, bone_slots, bone_limit.
@@ -660,6 +662,31 @@ def _build_regions(model, fitted, params) -> None:
     model.all_vertices = _array(model, np.arange(len(rest_skin), dtype=np.int32), wp.int32)
 
 
+def muscle_mesh_edges(
+    n_muscles: int, n_rings: int, n_around: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The edges of all muscle meshes (`scenes.muscle_mesh.loft_faces` of R = n_rings rings of
+    n_around points, muscle m owning rows m P .. m P + P - 1, P = R n_around + 2).
+
+    Returns:
+        edges (E, 2) int32 with edges[k, 0] < edges[k, 1]; point_offsets (N + 1,) int32 and
+        point_slots (2 E,) int32: point i's slots 2 k + end (end 0: the edge's first point)
+        are point_slots[point_offsets[i] : point_offsets[i + 1]], in edge order.
+    """
+    from scenes.muscle_mesh import loft_faces
+
+    one, _ = loft_faces(n_rings, n_around)
+    pairs = np.sort(np.concatenate([one[:, [0, 1]], one[:, [1, 2]], one[:, [2, 0]]]), axis=1)
+    pairs = np.unique(pairs, axis=0).astype(np.int64)
+    per = n_rings * n_around + 2
+    edges = (pairs[None] + (per * np.arange(n_muscles))[:, None, None]).reshape(-1, 2)
+    ends = edges.ravel()
+    order = np.argsort(ends, kind="stable")
+    counts = np.bincount(ends, minlength=n_muscles * per)
+    offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
+    return edges.astype(np.int32), offsets, order.astype(np.int32)
+
+
 def _build_press(model, fitted, params, n_around: int) -> None:
     """Rest-time part of the muscle press: every muscle surface point's skin planes and
     clearance (`press_planes`), the skin's neighbours and each point's nearest skin vertex."""
@@ -688,6 +715,10 @@ def _build_press(model, fitted, params, n_around: int) -> None:
     c, ax = surface_rings(c, ax, origins, insertions, (links, t))
     rings = slice_samples(c, ax, n_around).reshape(model.n_muscles, -1, 3)
     rest = np.concatenate([origins[:, None], rings, insertions[:, None]], axis=1).reshape(-1, 3)
+    edges, point_offsets, point_slots = muscle_mesh_edges(model.n_muscles, model.n_rings, n_around)
+    model.muscle_edges = _array(model, edges.ravel(), wp.int32)
+    model.point_edge_offsets = _array(model, point_offsets, wp.int32)
+    model.point_edges = _array(model, point_slots, wp.int32)
     vertices, clearance = press_planes(
         rest, rest_skin, faces, PRESS_PLANES, params.muscle_clearance
     )

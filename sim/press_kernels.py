@@ -731,7 +731,7 @@ def stays_under(
 
 
 @wp.kernel
-def press_long_edges(
+def edge_pushes(
     before: wp.array[wp.vec3],
     skin: wp.array[wp.vec3],
     skin_normals: wp.array[wp.vec3],
@@ -739,73 +739,107 @@ def press_long_edges(
     neighbours: wp.array[wp.int32],
     clearance: wp.array[float],
     nearest: wp.array[wp.int32],
-    skin_mesh: wp.uint64,
-    n_around: int,
-    n_rings: int,
+    edges: wp.array[wp.int32],
+    points_per_muscle: int,
     min_length: float,
+    steps: int,
+    pushes: wp.array[float],
+    directions: wp.array[wp.vec3],
+):
+    """Per muscle mesh edge k (ends a = edges[2k] < b = edges[2k + 1], rows of `before`; a
+    muscle owns `points_per_muscle` rows, its first and last its origin and insertion): the
+    push its middle needs (`edge_push`, from a's tracked vertex nearest[a]), and how far
+    each end moves for it, pushes[2k] (a) and pushes[2k + 1] (b) along -directions[k]: both
+    by the push, or one by twice it where the other cannot take it (an origin or insertion,
+    which stay, or a point the push would take above its own tracked vertex's tangent plane,
+    `stays_under`: in the inside of a bent elbow the two ends lie under skin facing opposite
+    ways); an end the push would take above its own plane gets 0."""
+    k = wp.tid()
+    a = edges[2 * k]
+    b = edges[2 * k + 1]
+    e, up = edge_push(
+        before[a],
+        before[b],
+        nearest[a],
+        skin,
+        skin_normals,
+        neighbour_offsets,
+        neighbours,
+        clearance[a],
+        min_length,
+        steps,
+    )
+    directions[k] = up
+    ea = float(0.0)
+    eb = float(0.0)
+    if e > 0.0:
+        ra = a - (a // points_per_muscle) * points_per_muscle
+        rb = b - (b // points_per_muscle) * points_per_muscle
+        ok_a = ra != 0 and ra != points_per_muscle - 1
+        ok_b = rb != 0 and rb != points_per_muscle - 1
+        if ok_a:
+            ok_a = stays_under(before[a] - e * up, nearest[a], clearance[a], skin, skin_normals)
+        if ok_b:
+            ok_b = stays_under(before[b] - e * up, nearest[b], clearance[b], skin, skin_normals)
+        if ok_a and ok_b:
+            ea = e
+            eb = e
+        elif ok_a:
+            if stays_under(before[a] - 2.0 * e * up, nearest[a], clearance[a], skin, skin_normals):
+                ea = 2.0 * e
+        elif ok_b:
+            if stays_under(before[b] - 2.0 * e * up, nearest[b], clearance[b], skin, skin_normals):
+                eb = 2.0 * e
+    pushes[2 * k] = ea
+    pushes[2 * k + 1] = eb
+
+
+@wp.kernel
+def apply_edge_pushes(
+    before: wp.array[wp.vec3],
+    pushes: wp.array[float],
+    directions: wp.array[wp.vec3],
+    point_edge_offsets: wp.array[wp.int32],
+    point_edges: wp.array[wp.int32],
+    skin: wp.array[wp.vec3],
+    skin_normals: wp.array[wp.vec3],
+    neighbour_offsets: wp.array[wp.int32],
+    neighbours: wp.array[wp.int32],
+    nearest: wp.array[wp.int32],
+    skin_mesh: wp.uint64,
     steps: int,
     points: wp.array[wp.vec3],
 ):
-    """points[i] = before[i] pushed under the skin with the edges along its muscle (to the
-    same angle's point of the ring before and after it, or to the origin / insertion for the
-    first / last ring; R = n_rings rings of n = n_around points): the middle of every such edge
-    at least `min_length` (m) long is taken under the tangent plane of the skin vertex nearest
-    to it (`edge_push`, the walk starting from the lower end's tracked vertex nearest[...]).
-
-    Both ends of an edge move by its push, or the ring point by twice it where the other end
-    cannot: an origin or insertion (the muscle's sites stay), or a point the push would take
-    above its own tracked vertex's tangent plane (`stays_under`; in the inside of a bent elbow
-    the two ends lie under skin facing opposite ways). A point takes the larger push of its
-    two edges that leaves it under its own vertex nearest[i]'s plane by its clearance and
-    inside the skin (`inside_by_rays` on `skin_mesh`, the BVH of this skin): far from the
-    edge's middle its skin can face another way, across the gluteal cleft a push took a
-    point 18 mm out. Origins and insertions are copied. Each thread reads `before` and writes
-    its own point only."""
+    """points[i] = before[i] moved by the largest of its edges' pushes (`edge_pushes`; its
+    slots 2k + end are point_edges[point_edge_offsets[i] .. point_edge_offsets[i + 1] - 1])
+    that leaves it under the tangent plane of the skin vertex nearest to where it lands (a
+    walk from its tracked vertex nearest[i]) and inside the skin (`inside_by_rays` on
+    `skin_mesh`, the BVH of this skin), or before[i]: far from the edge's middle the skin can
+    face another way, and across the gluteal cleft a push took a point 18 mm out through the
+    other buttock (the walk alone let a psoas point 12.6 mm out at the perineum)."""
     i = wp.tid()
-    per = n_rings * n_around + 2
-    r = i - (i // per) * per
     x = before[i]
-    if r == 0 or r == per - 1:
-        points[i] = x
-        return
-    ring = (r - 1) // n_around
-    c = clearance[i]
-    own = nearest[i]
-    best = float(0.0)
     chosen = x
-    for side in range(2):
-        other = i + n_around
-        site = ring == n_rings - 1
-        if side == 0:
-            other = i - n_around
-            site = ring == 0
-        if site:
-            other = i - r
-            if side == 1:
-                other = i - r + per - 1
-        lower = wp.min(i, other)
-        e, up = edge_push(
-            before[lower],
-            before[wp.max(i, other)],
-            nearest[lower],
-            skin,
-            skin_normals,
-            neighbour_offsets,
-            neighbours,
-            clearance[lower],
-            min_length,
-            steps,
-        )
-        if e > 0.0:
-            if site:
-                e = 2.0 * e
-            elif not stays_under(
-                before[other] - e * up, nearest[other], clearance[other], skin, skin_normals
-            ):
-                e = 2.0 * e
-            pushed = x - e * up
-            if e > best and stays_under(pushed, own, c, skin, skin_normals):
-                if inside_by_rays(skin_mesh, pushed):
-                    best = e
-                    chosen = pushed
+    limit = float(1.0e30)
+    tries = int(0)
+    while tries < 8:
+        best = float(0.0)
+        slot = int(-1)
+        for q in range(point_edge_offsets[i], point_edge_offsets[i + 1]):
+            e = pushes[point_edges[q]]
+            if e > best and e < limit:
+                best = e
+                slot = point_edges[q]
+        if slot < 0:
+            tries = 8
+        else:
+            pushed = x - best * directions[slot // 2]
+            v = walk_to_nearest(pushed, nearest[i], skin, neighbour_offsets, neighbours, steps)
+            under = wp.dot(pushed - skin[v], skin_normals[v]) <= 0.0
+            if under and inside_by_rays(skin_mesh, pushed):
+                chosen = pushed
+                tries = 8
+            else:
+                limit = best
+                tries += 1
     points[i] = chosen

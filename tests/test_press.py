@@ -399,57 +399,86 @@ def test_spread_push_reaches_one_ring_further_at_half_height():
 
 
 def test_a_long_muscle_edge_across_the_inside_of_a_ring_is_pressed_in_its_middle():
-    """A muscle along the core circle of a torus skin (major radius 5 cm, tube 2 cm), its two
-    rings 120 degrees apart: both inside, the straight edge between them 5 mm out of the
-    skin's inner side in its middle. `press_long_edges` moves both ends by the same push
-    along the skin's normal there, so the middle ends under the skin by about its clearance
-    and every point stays inside; an edge shorter than `min_length` is left alone."""
+    """A thin muscle (rings of 3 points, 1 mm round) along the core circle of a torus skin
+    (major radius 5 cm, tube 2 cm), its two rings 120 degrees apart: every point inside, the
+    straight band between the rings 5 mm out of the skin's inner side in its middle. One pass
+    of `edge_pushes` and `apply_edge_pushes` moves the rings' points alike along the skin's
+    normal there, so the band's middle ends under the skin and every point stays inside; with
+    a `min_length` longer than the band nothing moves."""
     import warp as wp
 
-    from sim.deform_model import vertex_neighbours
+    from sim.deform_model import muscle_mesh_edges, vertex_neighbours
     from sim.layer_metrics import outside_depths
-    from sim.press_kernels import press_long_edges
+    from sim.press_kernels import apply_edge_pushes, edge_pushes
 
     torus = trimesh.creation.torus(
         major_radius=0.05, minor_radius=0.02, major_sections=96, minor_sections=32
     )
     skin, faces = np.asarray(torus.vertices), np.asarray(torus.faces)
     angles = np.radians([-90.0, -60.0, 60.0, 90.0])  # origin, ring 0, ring 1, insertion
-    muscle = np.stack([0.05 * np.cos(angles), 0.05 * np.sin(angles), np.zeros(4)], axis=1)
-    middle = 0.5 * (muscle[1] + muscle[2])
+    core = np.stack([0.05 * np.cos(angles), 0.05 * np.sin(angles), np.zeros(4)], axis=1)
+    around = 0.001 * np.stack(
+        [np.cos(2 * np.pi * np.arange(3) / 3), np.zeros(3), np.sin(2 * np.pi * np.arange(3) / 3)],
+        axis=1,
+    )
+    muscle = np.concatenate([core[:1], core[1] + around, core[2] + around, core[3:]])
+    middle = 0.5 * (core[1] + core[2])
     assert outside_depths(skin, faces, middle[None])[0] == pytest.approx(0.005, abs=3e-4)
+    edges, point_offsets, point_slots = muscle_mesh_edges(1, 2, 3)
     skin32, flat, _, _, normals, _ = _skin_on_device(skin, faces)
     offsets, neighbours = vertex_neighbours(faces, len(skin))
     mesh = wp.Mesh(points=skin32, indices=flat)
     nearest = np.linalg.norm(muscle[:, None] - skin[None], axis=2).argmin(axis=1)
+    before = _arr(muscle.astype(np.float32), wp.vec3)
     results = {}
     for min_length in (0.02, 0.1):
-        out = _arr(np.zeros((4, 3), np.float32), wp.vec3)
+        pushes = wp.zeros(2 * len(edges), dtype=float)
+        directions = wp.zeros(len(edges), dtype=wp.vec3)
         wp.launch(
-            press_long_edges,
-            4,
+            edge_pushes,
+            len(edges),
             inputs=[
-                _arr(muscle.astype(np.float32), wp.vec3),
+                before,
                 skin32,
                 normals,
                 _arr(offsets, wp.int32),
                 _arr(neighbours, wp.int32),
-                _arr(np.full(4, 0.003, np.float32), float),
+                _arr(np.full(8, 0.003, np.float32), float),
+                _arr(nearest.astype(np.int32), wp.int32),
+                _arr(edges.ravel(), wp.int32),
+                8,
+                min_length,
+                64,
+            ],
+            outputs=[pushes, directions],
+        )
+        out = wp.zeros(8, dtype=wp.vec3)
+        wp.launch(
+            apply_edge_pushes,
+            8,
+            inputs=[
+                before,
+                pushes,
+                directions,
+                _arr(point_offsets, wp.int32),
+                _arr(point_slots, wp.int32),
+                skin32,
+                normals,
+                _arr(offsets, wp.int32),
+                _arr(neighbours, wp.int32),
                 _arr(nearest.astype(np.int32), wp.int32),
                 mesh.id,
-                1,
-                2,
-                min_length,
                 64,
             ],
             outputs=[out],
         )
         results[min_length] = out.numpy().astype(np.float64)
     pressed = results[0.02]
-    np.testing.assert_array_equal(pressed[[0, 3]], muscle[[0, 3]].astype(np.float32))
-    push = pressed[1:3] - muscle[1:3]
-    np.testing.assert_allclose(push[0], push[1], atol=1e-6)
-    assert np.linalg.norm(push[0]) == pytest.approx(0.008, abs=1e-3)  # 5 mm out + 3 mm
+    np.testing.assert_array_equal(pressed[[0, 7]], muscle[[0, 7]].astype(np.float32))
+    push = pressed[1:7] - muscle[1:7]
+    assert np.linalg.norm(push - push.mean(axis=0), axis=1).max() < 1e-3
+    assert np.linalg.norm(push, axis=1).min() > 0.005  # 5 mm out + the 3 mm clearance
     assert np.all(outside_depths(skin, faces, pressed) == 0.0)
-    assert outside_depths(skin, faces, 0.5 * (pressed[1] + pressed[2])[None])[0] == 0.0
+    band_middles = 0.5 * (pressed[1:4] + pressed[4:7])
+    assert np.all(outside_depths(skin, faces, band_middles) == 0.0)
     np.testing.assert_allclose(results[0.1], muscle, atol=1e-7)
