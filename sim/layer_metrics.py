@@ -418,13 +418,13 @@ def layer_meter_for(model, device: str = "cpu", n_around: int = 12) -> LayerMete
     """A `LayerMeter` for a `FittedModel`: its muscle groups (surface points in the stage
     layout, `n_around` per ring, and their mesh edges' midpoints), bone surfaces (vertices
     and points on the faces) and segments, fold places by dominant segment."""
-    from exports.usd_static import muscle_faces, points_per_muscle
     from fitting.surface_samples import surface_points
+    from scenes.muscle_mesh import loft_faces, surface_ring_count
     from sim.metrics import dominant_vertex_segments
 
-    s = np.asarray(model.slice_centres).shape[1]
-    per = points_per_muscle(s, n_around)
-    one = muscle_faces(s, n_around)
+    rings = surface_ring_count(np.asarray(model.slice_centres).shape[1])
+    per = rings * n_around + 2
+    one, _ = loft_faces(rings, n_around)
     pairs = np.sort(np.concatenate([one[:, [0, 1]], one[:, [1, 2]], one[:, [2, 0]]]), axis=1)
     pairs = np.unique(pairs, axis=0).astype(np.int64)
     m_count = len(model.muscle_names)
