@@ -171,6 +171,17 @@ def loft_faces(n_slices: int, n_around: int) -> tuple[np.ndarray, np.ndarray]:
     return faces, parts
 
 
+def loft_edges(n_rings: int, n_around: int, n_muscles: int = 1) -> np.ndarray:
+    """(E, 2) int64 edges of `n_muscles` lofts of `loft_faces(n_rings, n_around)` laid end to
+    end (muscle m's points at m P .. m P + P - 1, P = n_rings n_around + 2), the smaller
+    index first, each edge once."""
+    one, _ = loft_faces(n_rings, n_around)
+    pairs = np.sort(np.concatenate([one[:, [0, 1]], one[:, [1, 2]], one[:, [2, 0]]]), axis=1)
+    pairs = np.unique(pairs, axis=0).astype(np.int64)
+    per = n_rings * n_around + 2
+    return (pairs[None] + (per * np.arange(n_muscles))[:, None, None]).reshape(-1, 2)
+
+
 def muscle_meshes(
     slice_centres: np.ndarray,
     slice_axes: np.ndarray,

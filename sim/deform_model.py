@@ -665,7 +665,7 @@ def _build_regions(model, fitted, params) -> None:
 def muscle_mesh_edges(
     n_muscles: int, n_rings: int, n_around: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The edges of all muscle meshes (`scenes.muscle_mesh.loft_faces` of R = n_rings rings of
+    """The edges of all muscle meshes (`scenes.muscle_mesh.loft_edges` of R = n_rings rings of
     n_around points, muscle m owning rows m P .. m P + P - 1, P = R n_around + 2).
 
     Returns:
@@ -673,13 +673,10 @@ def muscle_mesh_edges(
         point_slots (2 E,) int32: point i's slots 2 k + end (end 0: the edge's first point)
         are point_slots[point_offsets[i] : point_offsets[i + 1]], in edge order.
     """
-    from scenes.muscle_mesh import loft_faces
+    from scenes.muscle_mesh import loft_edges
 
-    one, _ = loft_faces(n_rings, n_around)
-    pairs = np.sort(np.concatenate([one[:, [0, 1]], one[:, [1, 2]], one[:, [2, 0]]]), axis=1)
-    pairs = np.unique(pairs, axis=0).astype(np.int64)
     per = n_rings * n_around + 2
-    edges = (pairs[None] + (per * np.arange(n_muscles))[:, None, None]).reshape(-1, 2)
+    edges = loft_edges(n_rings, n_around, n_muscles)
     ends = edges.ravel()
     order = np.argsort(ends, kind="stable")
     counts = np.bincount(ends, minlength=n_muscles * per)

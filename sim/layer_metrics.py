@@ -419,16 +419,12 @@ def layer_meter_for(model, device: str = "cpu", n_around: int = 12) -> LayerMete
     layout, `n_around` per ring, and their mesh edges' midpoints), bone surfaces (vertices
     and points on the faces) and segments, fold places by dominant segment."""
     from fitting.surface_samples import surface_points
-    from scenes.muscle_mesh import loft_faces, surface_ring_count
+    from scenes.muscle_mesh import loft_edges, surface_ring_count
     from sim.metrics import dominant_vertex_segments
 
     rings = surface_ring_count(np.asarray(model.slice_centres).shape[1])
     per = rings * n_around + 2
-    one, _ = loft_faces(rings, n_around)
-    pairs = np.sort(np.concatenate([one[:, [0, 1]], one[:, [1, 2]], one[:, [2, 0]]]), axis=1)
-    pairs = np.unique(pairs, axis=0).astype(np.int64)
-    m_count = len(model.muscle_names)
-    edges = (pairs[None] + (per * np.arange(m_count))[:, None, None]).reshape(-1, 2)
+    edges = loft_edges(rings, n_around, len(model.muscle_names))
     names = tuple(dict.fromkeys(model.muscle_groups))
     index = {g: i for i, g in enumerate(names)}
     group_of_muscle = np.array([index[g] for g in model.muscle_groups], dtype=np.int64)
